@@ -1,0 +1,1 @@
+"""Command-line tools: ``cropnerf-check``, ``cropnerf-synth``, ``ns-cropcount``."""

@@ -1,0 +1,88 @@
+"""``cropnerf-check SCENE``: validate a scene folder and summarise it."""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+from cropnerf_ns.data.scene import Scene, SceneError, load_scene
+
+CONSOLE = Console()
+
+
+@dataclass(frozen=True)
+class SceneSummary:
+    """What ``cropnerf-check`` reports about a scene."""
+
+    num_views: int
+    num_masked_views: int
+    image_sizes: dict[tuple[int, int], int]
+    """(width, height) in pixels -> number of views of that size."""
+    instances_per_view: dict[str, int]
+    """Image stem -> number of instance labels in its mask (masked views only)."""
+
+
+def summarise_scene(scene: Scene, progress: bool = False) -> SceneSummary:
+    """Count views, masked views, image sizes and the instances in every mask (decodes each mask once)."""
+    views = scene.masked_views
+    if progress:
+        views = track(views, description="Reading masks", console=CONSOLE, transient=True)
+    instances = {view.name: int(np.count_nonzero(np.unique(view.load_mask()))) for view in views}
+    sizes = Counter((v.camera.width, v.camera.height) for v in scene.views)
+    return SceneSummary(
+        num_views=len(scene.views),
+        num_masked_views=len(instances),
+        image_sizes=dict(sizes),
+        instances_per_view=instances,
+    )
+
+
+def main(scene: tyro.conf.Positional[Path], per_view: bool = False) -> None:
+    """Validate SCENE (a folder with transforms.json, images/ and instance masks) and print a summary.
+
+    Args:
+        scene: The scene folder (or its transforms.json).
+        per_view: Also list the number of instances in every masked view.
+    """
+    try:
+        loaded = load_scene(scene)
+        summary = summarise_scene(loaded, progress=True)
+    except SceneError as err:
+        for problem in err.problems:
+            CONSOLE.print(f"[bold red]error:[/] {problem}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+
+    table = Table(title=f"Scene {loaded.root}", show_header=False)
+    table.add_row("views", str(summary.num_views))
+    table.add_row("views with an instance mask", str(summary.num_masked_views))
+    sizes = ", ".join(f"{w}x{h} ({n} views)" for (w, h), n in sorted(summary.image_sizes.items()))
+    table.add_row("image size", sizes)
+    counts = np.array(list(summary.instances_per_view.values()))
+    if counts.size:
+        table.add_row(
+            "instances per masked view",
+            f"min {counts.min()}, median {np.median(counts):g}, max {counts.max()}",
+        )
+    CONSOLE.print(table)
+    if per_view:
+        for name, count in summary.instances_per_view.items():
+            CONSOLE.print(f"{name}: {count} instances", highlight=False)
+    if summary.num_masked_views == 0:
+        CONSOLE.print("[yellow]warning:[/] no view has an instance mask; counting needs masks in some views")
+
+
+def entrypoint() -> None:
+    """Console-script entry point."""
+    tyro.cli(main)
+
+
+if __name__ == "__main__":
+    entrypoint()

@@ -1,0 +1,197 @@
+"""The scene loader: the dataset convention's happy path and one error per bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from cropnerf_ns.data import SceneError, load_scene, read_instance_mask
+
+W, H = 32, 24
+
+
+def _pose(x: float) -> list[list[float]]:
+    return [[1, 0, 0, x], [0, 1, 0, 0], [0, 0, 1, 2], [0, 0, 0, 1]]
+
+
+def make_scene(root: Path, num_frames: int = 3, masked: tuple[int, ...] = (0, 1), **meta) -> Path:
+    """A tiny valid scene: frame i has an image; frames in ``masked`` have a mask with i + 1 instances."""
+    (root / "images").mkdir(parents=True)
+    (root / "instances").mkdir()
+    frames = []
+    for i in range(num_frames):
+        Image.fromarray(np.full((H, W, 3), 40 * i, np.uint8)).save(root / "images" / f"f{i}.png")
+        if i in masked:
+            mask = np.zeros((H, W), np.uint8)
+            for label in range(1, i + 2):
+                mask[2 * label : 2 * label + 2, :4] = label
+            Image.fromarray(mask).save(root / "instances" / f"f{i}.png")
+        frames.append({"file_path": f"images/f{i}.png", "transform_matrix": _pose(0.1 * i)})
+    meta = {"fl_x": 30.0, "fl_y": 30.0, "cx": 16.0, "cy": 12.0, "w": W, "h": H, **meta, "frames": frames}
+    (root / "transforms.json").write_text(json.dumps(meta))
+    return root
+
+
+def edit_transforms(root: Path, edit) -> None:
+    meta = json.loads((root / "transforms.json").read_text())
+    edit(meta)
+    (root / "transforms.json").write_text(json.dumps(meta))
+
+
+def test_happy_path(tmp_path):
+    scene = load_scene(make_scene(tmp_path, k1=0.01, p2=0.001))
+    assert len(scene.views) == 3
+    assert [v.name for v in scene.masked_views] == ["f0", "f1"]
+    cam = scene.views[1].camera
+    assert (cam.width, cam.height, cam.fx, cam.cx) == (W, H, 30.0, 16.0)
+    np.testing.assert_allclose(cam.distortion, [0.01, 0, 0, 0, 0, 0.001])
+    np.testing.assert_allclose(cam.center, [0.1, 0, 2])
+    mask = scene.views[1].load_mask()
+    assert mask.dtype == np.int32 and mask.shape == (H, W)
+    assert set(np.unique(mask)) == {0, 1, 2}
+    with pytest.raises(SceneError, match="has no instance mask"):
+        scene.views[2].load_mask()
+
+
+def test_instance_path_per_frame_intrinsics_and_16_bit(tmp_path):
+    root = make_scene(tmp_path, masked=())
+    (root / "masks16").mkdir()
+    mask = np.zeros((H, W), np.uint16)
+    mask[:5, :5] = 300
+    Image.fromarray(mask).save(root / "masks16" / "any.png")
+
+    def edit(meta):
+        meta["frames"][2]["instance_path"] = "masks16/any.png"
+        meta["frames"][2]["fl_x"] = 50.0
+
+    edit_transforms(root, edit)
+    scene = load_scene(root / "transforms.json")
+    assert [v.name for v in scene.masked_views] == ["f2"]
+    assert scene.views[2].camera.fx == 50.0 and scene.views[0].camera.fx == 30.0
+    assert scene.views[2].load_mask().max() == 300
+
+
+def test_palette_mask_reads_indices(tmp_path):
+    path = tmp_path / "p.png"
+    img = Image.fromarray(np.array([[0, 1], [2, 2]], np.uint8), mode="L").convert("P")
+    img.putpalette([0, 0, 0, 255, 0, 0, 0, 255, 0] + [0] * (256 * 3 - 9))
+    img.save(path)
+    assert read_instance_mask(path).tolist() == [[0, 1], [2, 2]]
+
+
+def _errors(root: Path) -> list[str]:
+    with pytest.raises(SceneError) as info:
+        load_scene(root)
+    return info.value.problems
+
+
+def test_missing_transforms(tmp_path):
+    (problem,) = _errors(tmp_path)
+    assert "transforms.json: not found" in problem
+
+
+def test_empty_scene(tmp_path):
+    root = make_scene(tmp_path)
+    edit_transforms(root, lambda m: m.update(frames=[]))
+    (problem,) = _errors(root)
+    assert "the scene is empty" in problem
+
+
+def test_invalid_json(tmp_path):
+    (tmp_path / "transforms.json").write_text("{frames: ")
+    (problem,) = _errors(tmp_path)
+    assert "not valid JSON" in problem
+
+
+def test_missing_image(tmp_path):
+    root = make_scene(tmp_path)
+    (root / "images" / "f1.png").unlink()
+    (problem,) = _errors(root)
+    assert problem.startswith(str(root / "images" / "f1.png")) and "image not found" in problem
+
+
+def test_missing_named_mask(tmp_path):
+    root = make_scene(tmp_path)
+    edit_transforms(root, lambda m: m["frames"][2].update(instance_path="instances/nope.png"))
+    (problem,) = _errors(root)
+    assert "nope.png: instance mask not found" in problem
+
+
+def test_image_size_mismatch(tmp_path):
+    root = make_scene(tmp_path)
+    edit_transforms(root, lambda m: m.update(w=64))
+    problems = _errors(root)
+    assert len(problems) == 3 and all("image is 32x24 but transforms.json says w=64" in p for p in problems)
+
+
+def test_mask_size_mismatch(tmp_path):
+    root = make_scene(tmp_path)
+    Image.fromarray(np.zeros((H + 1, W), np.uint8)).save(root / "instances" / "f0.png")
+    (problem,) = _errors(root)
+    assert "f0.png: instance mask is 32x25 but its image is 32x24" in problem
+
+
+def test_colour_mask(tmp_path):
+    root = make_scene(tmp_path)
+    Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(root / "instances" / "f1.png")
+    (problem,) = _errors(root)
+    assert "f1.png: instance mask has mode RGB (colour or alpha)" in problem
+
+
+def test_non_integer_mask(tmp_path):
+    root = make_scene(tmp_path)
+    Image.fromarray(np.zeros((H, W), np.uint8)).save(root / "instances" / "f0.jpg")
+    edit_transforms(root, lambda m: m["frames"][0].update(instance_path="instances/f0.jpg"))
+    (problem,) = _errors(root)
+    assert "f0.jpg: instance mask is JPEG; save it as a lossless single-channel PNG" in problem
+
+
+def test_unreadable_image(tmp_path):
+    root = make_scene(tmp_path)
+    (root / "images" / "f2.png").write_bytes(b"not an image")
+    (problem,) = _errors(root)
+    assert "f2.png: cannot be read as an image" in problem
+
+
+def test_bad_camera_fields(tmp_path):
+    root = make_scene(tmp_path)
+
+    def edit(meta):
+        meta["frames"][0]["camera_model"] = "OPENCV_FISHEYE"
+        meta["frames"][1]["transform_matrix"] = [[1, 0], [0, 1]]
+        del meta["cx"]
+        meta["frames"][0]["cx"] = meta["frames"][1]["cx"] = 16.0
+
+    edit_transforms(root, edit)
+    problems = _errors(root)
+    assert "camera_model 'OPENCV_FISHEYE' is not supported" in problems[0]
+    assert "\"transform_matrix\" must be a finite 4x4" in problems[1]
+    assert "missing intrinsics cx" in problems[2]
+
+
+def test_all_problems_reported_together(tmp_path):
+    root = make_scene(tmp_path)
+    (root / "images" / "f2.png").unlink()
+    Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(root / "instances" / "f1.png")
+    assert len(_errors(root)) == 2
+
+
+def test_check_command(tmp_path):
+    root = make_scene(tmp_path)
+    ok = subprocess.run(
+        [sys.executable, "-m", "cropnerf_ns.cli.check", str(root)], capture_output=True, text=True, timeout=60
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert "views with an instance mask" in ok.stdout and "min 1, median 1.5, max 2" in ok.stdout
+    (root / "images" / "f0.png").unlink()
+    bad = subprocess.run(
+        [sys.executable, "-m", "cropnerf_ns.cli.check", str(root)], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 1
+    assert "error:" in bad.stdout and "f0.png: image not found" in bad.stdout and "Traceback" not in bad.stderr
