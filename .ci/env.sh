@@ -16,6 +16,18 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$repo[test]"
     echo "$want" > "$stamp"
 fi
+# open3d's wheel links libusb-1.0, which minimal Debian/Ubuntu images lack.
+if ! "$venv/bin/python" -c "import open3d" 2>/dev/null; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        echo "[setup] installing libusb-1.0-0 (needed by open3d)" >&2
+        apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 \
+            || { apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null; }
+    fi
+    "$venv/bin/python" -c "import open3d" 2>/dev/null || {
+        echo "[setup] error: open3d does not import; install the system library libusb-1.0 (Debian/Ubuntu: sudo apt-get install libusb-1.0-0)" >&2
+        exit 1
+    }
+fi
 export PATH="$venv/bin:$PATH"
 export VIRTUAL_ENV="$venv"
 cd "$repo"
