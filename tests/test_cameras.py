@@ -5,21 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cropnerf_ns.data.cameras import Camera, distort, undistort
+from cropnerf_ns.data.cameras import Camera, distort, look_at, undistort
 from cropnerf_ns.data.normalisation import normalisation_scale, normalisation_transform
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-to-world (OpenGL axes) for a camera at ``eye`` looking at ``target``."""
-    eye, target, up = (np.asarray(a, float) for a in (eye, target, up))
-    back = eye - target
-    back /= np.linalg.norm(back)
-    right = np.cross(up, back)
-    right /= np.linalg.norm(right)
-    c2w = np.eye(4)
-    c2w[:3, :3] = np.stack([right, np.cross(back, right), back], axis=1)
-    c2w[:3, 3] = eye
-    return c2w
 
 
 def test_opengl_axes_and_pixel_centres():

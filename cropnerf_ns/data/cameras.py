@@ -118,6 +118,19 @@ class Camera:
         return origins, dirs
 
 
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera-to-world 4x4 (OpenGL axes) of a camera at ``eye`` looking at ``target``, image up along ``up``."""
+    eye, target, up = (np.asarray(a, dtype=np.float64) for a in (eye, target, up))
+    back = eye - target
+    back = back / np.linalg.norm(back)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    c2w = np.eye(4)
+    c2w[:3, :3] = np.stack([right, np.cross(back, right), back], axis=1)
+    c2w[:3, 3] = eye
+    return c2w
+
+
 def distort(x: np.ndarray, y: np.ndarray, coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Apply OPENCV distortion to normalised image coordinates ``(x, y)``."""
     k1, k2, k3, k4, p1, p2 = coeffs

@@ -24,7 +24,7 @@ from importlib import resources
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from cropnerf_ns.data.cameras import Camera
+from cropnerf_ns.data.cameras import Camera, look_at
 from cropnerf_ns.synthetic.config import SceneConfig
 
 REFERENCE_PLANT_HEIGHT = 0.9
@@ -58,18 +58,6 @@ def capture_up(camera_to_worlds: np.ndarray, target: np.ndarray) -> np.ndarray:
     _, _, vt = np.linalg.svd(centers - centers.mean(axis=0))
     normal = vt[2]
     return normal if (centers - target).mean(axis=0) @ normal > 0 else -normal
-
-
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
-    """Camera-to-world 4x4 (OpenGL axes) of a camera at ``eye`` looking at ``target``, image up along ``up``."""
-    back = eye - target
-    back = back / np.linalg.norm(back)
-    right = np.cross(up, back)
-    right /= np.linalg.norm(right)
-    c2w = np.eye(4)
-    c2w[:3, :3] = np.stack([right, np.cross(back, right), back], axis=1)
-    c2w[:3, 3] = eye
-    return c2w
 
 
 def make_cameras(config: SceneConfig, plant_height: float) -> list[Camera]:
