@@ -1,0 +1,1 @@
+"""CropNeRF's nerfstudio model: Nerfacto plus a semantic crop field."""

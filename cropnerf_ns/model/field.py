@@ -1,0 +1,86 @@
+"""Nerfacto's field plus the crop head ``F_s : x -> logit`` (method.md section 1).
+
+The head reads the density network's geometric feature (a function of the
+position only, never of the view direction) with its gradient detached, so the
+semantic loss cannot bend the geometry. Design as in FruitNeRF: two hidden
+layers of 64 units, one output logit per sample.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Literal, Optional
+
+import torch
+from torch import Tensor, nn
+
+from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.field_components.field_heads import FieldHeadNames
+from nerfstudio.field_components.mlp import MLP
+from nerfstudio.fields.nerfacto_field import NerfactoField
+
+CROP_LOGIT = FieldHeadNames.SEMANTICS
+"""Field output holding the per-sample crop logit, shape (..., num_samples, 1)."""
+
+
+class CropField(NerfactoField):
+    """:class:`NerfactoField` that also predicts a crop logit per sample.
+
+    Nerfacto's model renders only colour from the field outputs, so each
+    :meth:`forward` also renders the crop probability of its rays,
+    ``sum_i w_i * sigmoid(logit_i)`` with the sample weights ``w_i`` detached
+    (the weights nerfacto renders colour with), and keeps it for the model to
+    take with :meth:`take_crop_probability`. Rendering the probability, not
+    the logit, keeps the result in [0, 1] and counts the transmittance left at
+    the end of a ray as "not crop". (nerfstudio runs one forward pass at a time:
+    its viewer and trainer share a lock.)
+
+    Args:
+        crop_hidden_dim: width of the crop head's hidden layers.
+        crop_num_hidden_layers: number of hidden layers of the crop head.
+        implementation: ``"tcnn"`` or ``"torch"``, as for the rest of the field.
+        kwargs: everything else goes to :class:`NerfactoField` unchanged.
+    """
+
+    def __init__(
+        self,
+        *args,
+        crop_hidden_dim: int = 64,
+        crop_num_hidden_layers: int = 2,
+        implementation: Literal["tcnn", "torch"] = "tcnn",
+        **kwargs,
+    ) -> None:
+        super().__init__(*args, implementation=implementation, **kwargs)
+        self.mlp_crop = MLP(
+            in_dim=self.geo_feat_dim,
+            num_layers=crop_num_hidden_layers + 1,
+            layer_width=crop_hidden_dim,
+            out_dim=1,
+            activation=nn.ReLU(),
+            out_activation=None,
+            implementation=implementation,
+        )
+        self._crop_probability: Optional[Tensor] = None
+
+    def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
+        outputs = super().forward(ray_samples, compute_normals=compute_normals)
+        with torch.no_grad():
+            weights = ray_samples.get_weights(outputs[FieldHeadNames.DENSITY])
+        self._crop_probability = torch.sum(weights * torch.sigmoid(outputs[CROP_LOGIT]), dim=-2)
+        return outputs
+
+    def take_crop_probability(self) -> Tensor:
+        """The per-ray crop probability, shape (num_rays, 1), of the last :meth:`forward` (once)."""
+        if self._crop_probability is None:
+            raise RuntimeError("CropField.take_crop_probability() needs a forward pass first")
+        probability, self._crop_probability = self._crop_probability, None
+        return probability
+
+    def get_outputs(
+        self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
+    ) -> Dict[FieldHeadNames, Tensor]:
+        outputs = super().get_outputs(ray_samples, density_embedding)
+        assert density_embedding is not None
+        feature = density_embedding.detach().view(-1, self.geo_feat_dim)
+        rgb = outputs[FieldHeadNames.RGB]
+        outputs[CROP_LOGIT] = self.mlp_crop(feature).view(*rgb.shape[:-1], 1).to(rgb)
+        return outputs

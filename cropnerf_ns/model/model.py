@@ -1,0 +1,178 @@
+"""CropNeRF's reconstruction model: Nerfacto plus the semantic crop field (method.md section 1).
+
+Adds to :class:`NerfactoModel`: the crop head of :class:`CropField`, its
+rendered probability (outputs ``crop_probability`` in [0, 1] and, outside
+training, ``crop_colormap`` for the viewer) and a binary cross-entropy loss
+against the semantic masks (``crop_mask`` in the batch: 0 background, 1 crop,
+:data:`UNKNOWN` where a view has no mask). Also makes Nerfacto usable offline
+and on any machine: LPIPS is built only when its AlexNet weights are already on
+disk, and ``implementation="auto"`` picks tiny-cuda-nn only where it can run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, Iterator, Literal, Tuple, Type
+
+import torch
+from torch import Tensor
+
+from nerfstudio.models import nerfacto
+from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
+from nerfstudio.utils import colormaps
+from nerfstudio.utils.external import TCNN_EXISTS
+from nerfstudio.utils.rich_utils import CONSOLE
+
+from cropnerf_ns.data.dataset import UNKNOWN
+from cropnerf_ns.model.field import CropField
+
+_EPS = 1e-6
+
+
+@dataclass
+class CropNerfModelConfig(NerfactoModelConfig):
+    """Nerfacto plus the crop field; every Nerfacto setting keeps its meaning."""
+
+    _target: Type = field(default_factory=lambda: CropNerfModel)
+    crop_loss_mult: float = 1.0
+    """Weight of the binary cross-entropy between rendered crop probability and semantic mask."""
+    crop_hidden_dim: int = 64
+    """Width of the crop head's hidden layers."""
+    crop_num_hidden_layers: int = 2
+    """Number of hidden layers of the crop head."""
+    implementation: Literal["auto", "tcnn", "torch"] = "auto"
+    """Hash grid and MLP implementation; "auto" is tcnn when tiny-cuda-nn and CUDA are present, else torch."""
+
+
+def resolve_implementation(implementation: str) -> Literal["tcnn", "torch"]:
+    """The implementation to build: "auto" becomes "tcnn" only where tiny-cuda-nn can run."""
+    if implementation == "auto":
+        return "tcnn" if TCNN_EXISTS and torch.cuda.is_available() else "torch"
+    return implementation  # type: ignore[return-value]
+
+
+def lpips_weights_path() -> Path:
+    """Where torchvision keeps the AlexNet weights that LPIPS needs (torch hub cache)."""
+    from torchvision.models import AlexNet_Weights
+
+    return Path(torch.hub.get_dir()) / "checkpoints" / Path(AlexNet_Weights.DEFAULT.url).name
+
+
+def _no_lpips(*_: Tensor) -> Tensor:
+    """Stands in for LPIPS when its weights are missing; the metric is then left out."""
+    return torch.tensor(float("nan"))
+
+
+@contextmanager
+def lpips_from_disk_only() -> Iterator[bool]:
+    """While active, models build LPIPS only if its weights are on disk; yields whether they are.
+
+    Without the weights, torchmetrics' LPIPS is replaced by a stand-in that
+    returns NaN (and one line says so), instead of trying to download them.
+    """
+    weights = lpips_weights_path()
+    if weights.is_file():
+        yield True
+        return
+    import torchmetrics.image.lpip
+
+    CONSOLE.print(f"LPIPS skipped: its AlexNet weights are not on disk ({weights}); PSNR and SSIM are kept.")
+    with _replaced(torchmetrics.image.lpip, "LearnedPerceptualImagePatchSimilarity", lambda **_: _no_lpips):
+        yield False
+
+
+@contextmanager
+def _replaced(module: Any, name: str, value: Any) -> Iterator[None]:
+    """Temporarily set ``module.name`` to ``value``."""
+    original = getattr(module, name)
+    setattr(module, name, value)
+    try:
+        yield
+    finally:
+        setattr(module, name, original)
+
+
+class CropNerfModel(NerfactoModel):
+    """Nerfacto with a semantic crop field, trained with binary cross-entropy on the masks."""
+
+    config: CropNerfModelConfig
+
+    def populate_modules(self) -> None:
+        """Build Nerfacto's modules with :class:`CropField` as its field.
+
+        Nerfacto's ``populate_modules`` constructs ``NerfactoField`` and LPIPS
+        by name; both names are swapped only while it runs, so every Nerfacto
+        argument reaches the field unchanged and no download is attempted.
+        """
+        self.config = dataclasses.replace(self.config, implementation=resolve_implementation(self.config.implementation))
+        crop_field = functools.partial(
+            CropField,
+            crop_hidden_dim=self.config.crop_hidden_dim,
+            crop_num_hidden_layers=self.config.crop_num_hidden_layers,
+        )
+        with _replaced(nerfacto, "NerfactoField", crop_field), lpips_from_disk_only() as self.has_lpips:
+            super().populate_modules()
+        # LPIPS is a fixed pretrained network: keep it out of checkpoints, so that a checkpoint
+        # loads whether or not the weights are on the machine that reads it.
+        self._register_state_dict_hook(_drop_lpips_keys)
+        self.register_load_state_dict_post_hook(_forget_missing_lpips_keys)
+
+    def get_outputs(self, ray_bundle) -> Dict[str, Any]:
+        outputs = super().get_outputs(ray_bundle)
+        assert isinstance(self.field, CropField)
+        outputs["crop_probability"] = self.field.take_crop_probability()
+        if not self.training:
+            outputs["crop_colormap"] = colormaps.apply_colormap(outputs["crop_probability"])
+        return outputs
+
+    def get_loss_dict(self, outputs, batch, metrics_dict=None) -> Dict[str, Tensor]:
+        loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
+        if self.training and "crop_mask" in batch:
+            target = batch["crop_mask"].to(self.device)
+            known = (target != UNKNOWN).float()
+            truth = (target == 1).float()
+            p = outputs["crop_probability"].float().clamp(0.0, 1.0)
+            bce = -(truth * torch.log(p + _EPS) + (1.0 - truth) * torch.log(1.0 - p + _EPS))
+            loss_dict["crop_loss"] = self.config.crop_loss_mult * (bce * known).sum() / known.sum().clamp_min(1.0)
+        return loss_dict
+
+    def get_image_metrics_and_images(
+        self, outputs: Dict[str, Tensor], batch: Dict[str, Tensor]
+    ) -> Tuple[Dict[str, float], Dict[str, Tensor]]:
+        """Nerfacto's metrics and images plus the crop map.
+
+        ``crop_overlap`` and ``crop_union`` are the fractions of the image's
+        pixels in the intersection and union of predicted (probability > 0.5)
+        and masked crop, 0 for a view without a mask; averaged over views as
+        ``ns-eval`` does, their ratio is the pooled crop IoU of the masked views.
+        """
+        metrics, images = super().get_image_metrics_and_images(outputs, batch)
+        if not self.has_lpips:
+            metrics.pop("lpips")
+        probability = outputs["crop_probability"]
+        predicted = probability > 0.5
+        target = batch["crop_mask"].to(probability.device) if "crop_mask" in batch else None
+        if target is not None:
+            known = target != UNKNOWN
+            truth = target == 1
+            metrics["crop_overlap"] = float((predicted & truth & known).float().mean())
+            metrics["crop_union"] = float(((predicted | truth) & known).float().mean())
+            shown_truth = torch.where(known, truth.float(), torch.full_like(probability, 0.5))
+            images["crop"] = torch.cat([colormaps.apply_colormap(shown_truth), outputs["crop_colormap"]], dim=1)
+        else:
+            images["crop"] = outputs["crop_colormap"]
+        return metrics, images
+
+
+def _drop_lpips_keys(module: torch.nn.Module, state_dict: Dict[str, Any], prefix: str, _: Any) -> None:
+    for key in [k for k in state_dict if k.startswith(prefix + "lpips.")]:
+        del state_dict[key]
+
+
+def _forget_missing_lpips_keys(module: torch.nn.Module, incompatible_keys: Any) -> None:
+    missing = incompatible_keys.missing_keys
+    missing[:] = [k for k in missing if ".lpips." not in f".{k}"]
