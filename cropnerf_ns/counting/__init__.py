@@ -1,0 +1,25 @@
+"""Counting crop instances in point clouds with multi-view 2D instance masks (no nerfstudio, no torch).
+
+Entry point: :func:`count_instances`; ``ns-cropcount`` (:mod:`cropnerf_ns.cli.cropcount`) runs it on a scene folder.
+"""
+
+from cropnerf_ns.counting.config import PAPER_VARIANTS, VARIANTS, CountingConfig, Variant
+from cropnerf_ns.counting.pipeline import (
+    CountingError,
+    CountingResult,
+    InstanceStats,
+    MaskSource,
+    count_instances,
+)
+
+__all__ = [
+    "PAPER_VARIANTS",
+    "VARIANTS",
+    "CountingConfig",
+    "CountingError",
+    "CountingResult",
+    "InstanceStats",
+    "MaskSource",
+    "Variant",
+    "count_instances",
+]

@@ -1,0 +1,366 @@
+"""Per-view evidence: which raster cells each subcluster covers, with and without occlusion, and under which mask label.
+
+For subcluster ``S_i`` and view ``j`` (areas are cell counts in the view's raster):
+
+- ``projected``  ``|P_j(S_i)|``: cells covered by ``S_i``'s footprints, occlusion ignored;
+- ``visible``    ``|V_j(S_i)|``: cells where ``S_i`` is the nearest surface of the crop and
+  environment clouds (a cell belongs to the subcluster owning the nearest crop point, and is
+  visible when no environment point is nearer by more than the depth tolerance);
+- ``label``      ``lambda_ij``: the mask label with the largest overlap with ``V_j(S_i)`` (0 = none);
+- ``label_area`` ``max_l |V_j(S_i) ∩ M_jl|``;
+- ``region_area``: the visible crop area (any subcluster) under that mask region;
+- ``region_diameter``: the world size of the mask region ``M_j,lambda`` (to spot merged masks).
+
+Visibility ``v = visible / projected``, consistency ``c = label_area / visible`` and
+reliability ``r = v c = label_area / projected`` follow (:class:`Evidence`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from cropnerf_ns.counting.partition import voxel_index
+from cropnerf_ns.counting.raster import MAX_FOOTPRINT_CELLS, Grid, depth_buffer, own_cells, project, splat
+from cropnerf_ns.data.cameras import Camera
+
+
+MAX_RASTER_WIDTH = 640
+"""Raster cells across the image at most: finer than this only costs time (a crop is then still 15 to 30
+cells across in a phone or DSLR photo of a plant or tree)."""
+
+
+@dataclass(frozen=True)
+class Clouds:
+    """The clouds of one count, in one frame (float32), with their point spacings (same units)."""
+
+    crop: np.ndarray
+    """(N, 3) crop points kept in superclusters."""
+    subcluster: np.ndarray
+    """(N,) global subcluster index of each crop point."""
+    num_subclusters: int
+    env: np.ndarray
+    """(M, 3) environment points."""
+    crop_spacing: float
+    env_spacing: float
+    """Typical spacings (:func:`point_spacing`): raster cell size and depth tolerance."""
+    crop_footprint: np.ndarray
+    env_footprint: np.ndarray
+    """(N,) and (M,) per-point local spacings (:func:`local_spacing`): footprint radii."""
+    blocks: Blocks
+    """``env`` sorted into blocks (:meth:`Blocks.sort`)."""
+
+
+@dataclass(frozen=True)
+class ViewRaster:
+    """One view rasterised: per-cell nearest crop subcluster, its depth and visibility, and the mask."""
+
+    grid: Grid
+    owner: np.ndarray
+    """(cells,) subcluster owning the nearest crop point, -1 where no crop point falls."""
+    owner_depth: np.ndarray
+    visible: np.ndarray
+    """(cells,) bool: the owner is the nearest surface (within the depth tolerance)."""
+    labels: np.ndarray
+    """(cells,) mask label at the cell centre."""
+    projected: np.ndarray
+    """(num_subclusters,) occlusion-free area of each subcluster."""
+    focal: float
+    cell_size: float
+    """World side of a cell at the view's median crop depth."""
+
+
+def rasterise_view(
+    camera: Camera, mask: np.ndarray, clouds: Clouds, raster_cell: float, footprint: float, depth_tolerance: float
+) -> ViewRaster | None:
+    """Rasterise one view; None when no crop point falls in it.
+
+    ``raster_cell`` is the cell side in crop spacings at the median crop depth,
+    ``footprint`` the footprint radius in spacings, ``depth_tolerance`` in spacings.
+    Areas count the cells the points fall in; the footprints only fill the
+    z-buffers (crop and environment), so that a sampled surface hides what lies
+    behind it without inflating any silhouette.
+    """
+    uv, depth = project(camera, clouds.crop)
+    inside = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    idx = np.flatnonzero(inside)
+    if len(idx) == 0:
+        return None
+    uv, depth = uv[idx], depth[idx]
+    sub = clouds.subcluster[idx]
+    spacing = clouds.crop_footprint[idx]
+    focal = 0.5 * (camera.fx + camera.fy)
+    median_depth = float(np.median(depth))
+    grid = Grid.for_camera(
+        camera, max(raster_cell * clouds.crop_spacing * focal / median_depth, camera.width / MAX_RASTER_WIDTH)
+    )
+    tol = depth_tolerance * max(clouds.crop_spacing, clouds.env_spacing)
+
+    own = own_cells(grid, uv)
+    own_z = depth_buffer(grid, own, depth)
+    nearest = depth == own_z[own]
+    owner = np.full(grid.size, -1, dtype=np.int64)
+    owner[own[nearest]] = sub[nearest]
+    keys = np.unique(sub * grid.size + own)
+    projected = np.bincount(keys // grid.size, minlength=clouds.num_subclusters)
+
+    front = surface_depth(grid, own, own_z, nearest, footprint * spacing * focal, focal)
+    env_z = _environment_depth(camera, grid, clouds, owner >= 0, float(depth.max()) + tol, footprint)
+    np.minimum(front, env_z, out=front)
+    visible = (owner >= 0) & (own_z <= front + tol)
+    return ViewRaster(
+        grid=grid,
+        owner=owner,
+        owner_depth=own_z,
+        visible=visible,
+        labels=grid.sample_mask(mask),
+        projected=projected,
+        focal=focal,
+        cell_size=grid.cell * median_depth / focal,
+    )
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """An environment cloud sorted into cubic blocks, so a view reads only the blocks that can hide a crop.
+
+    Block ``b`` holds points ``start[b] : start[b] + count[b]`` of the sorted
+    cloud; ``centre`` and ``radius`` bound it by a sphere.
+    """
+
+    start: np.ndarray
+    count: np.ndarray
+    centre: np.ndarray
+    radius: np.ndarray
+
+    @classmethod
+    def sort(cls, points: np.ndarray, side: float) -> tuple[Blocks, np.ndarray]:
+        """Blocks of ``side`` over ``points``, and the order that sorts the points by block."""
+        if len(points) == 0:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(empty, empty, np.zeros((0, 3), np.float32), np.zeros(0, np.float32)), empty
+        _, count, block = voxel_index(points, side)
+        order = np.argsort(block, kind="stable")
+        start = np.r_[0, np.cumsum(count)[:-1]]
+        centre = np.stack([np.bincount(block, weights=points[:, k]) for k in range(3)], axis=1) / count[:, None]
+        reach = np.linalg.norm(points - centre[block], axis=1)
+        radius = np.zeros(len(count))
+        np.maximum.at(radius, block, reach)
+        return cls(start, count, centre.astype(np.float32), radius.astype(np.float32)), order
+
+    def points_of(self, blocks: np.ndarray) -> np.ndarray:
+        """Indices (into the sorted cloud) of the points of ``blocks``."""
+        lengths = self.count[blocks]
+        if lengths.sum() == 0:
+            return np.zeros(0, dtype=np.int64)
+        shift = np.repeat(self.start[blocks] - np.r_[0, np.cumsum(lengths)[:-1]], lengths)
+        return shift + np.arange(lengths.sum())
+
+
+def _environment_depth(
+    camera: Camera, grid: Grid, clouds: Clouds, occupied: np.ndarray, max_depth: float, footprint: float
+) -> np.ndarray:
+    """Z-buffer of the environment cloud over the cells near crop-occupied cells (``inf`` elsewhere).
+
+    Only blocks in front of the farthest crop point whose screen disk reaches a
+    crop-occupied cell are projected (culling changes nothing in the result).
+    """
+    reach = MAX_FOOTPRINT_CELLS + 1
+    near_crop = _box_any(occupied.reshape(grid.height, grid.width), reach)
+    focal = 0.5 * (camera.fx + camera.fy)
+    blocks = clouds.blocks
+    uvb, zb = project(camera, blocks.centre)
+    keep = (zb + blocks.radius > 0) & (zb - blocks.radius < max_depth)
+    straddle = keep & (zb - blocks.radius <= 1e-3 * max_depth)
+    test = keep & ~straddle
+    pixel_radius = np.zeros(len(zb), dtype=np.float32)
+    pixel_radius[test] = 1.5 * blocks.radius[test] * focal / (zb[test] - blocks.radius[test])
+    keep[test] = _square_hits(near_crop, uvb[test] / grid.cell, pixel_radius[test] / grid.cell)
+    idx = blocks.points_of(np.flatnonzero(keep | straddle))
+    uv, depth = project(camera, clouds.env[idx])
+    inside = (depth > 0) & (depth < max_depth)
+    inside &= (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    uv, depth, idx = uv[inside], depth[inside], idx[inside]
+    cells = own_cells(grid, uv)
+    hit = near_crop.ravel()[cells]
+    cells, depth, idx = cells[hit], depth[hit], idx[hit]
+    if len(idx) == 0:
+        return np.full(grid.size, np.inf, dtype=np.float32)
+    zbuf = depth_buffer(grid, cells, depth)
+    nearest = depth == zbuf[cells]
+    return surface_depth(grid, cells, zbuf, nearest, footprint * clouds.env_footprint[idx] * focal, focal)
+
+
+def _box_any(mask: np.ndarray, reach: int) -> np.ndarray:
+    """Cells within ``reach`` cells (square) of a True cell of ``mask``."""
+    return ndimage.maximum_filter(mask.astype(np.uint8), size=2 * reach + 1, mode="constant") > 0
+
+
+def _square_hits(mask: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Whether the square of half-side ``radius`` (cells) around each ``centre`` (cells, x/y) holds a True cell."""
+    h, w = mask.shape
+    integral = np.zeros((h + 1, w + 1), dtype=np.int64)
+    integral[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0), axis=1)
+    with np.errstate(invalid="ignore"):
+        x0 = np.clip(np.floor(centre[:, 0] - radius), 0, w).astype(np.int64)
+        x1 = np.clip(np.floor(centre[:, 0] + radius) + 1, 0, w).astype(np.int64)
+        y0 = np.clip(np.floor(centre[:, 1] - radius), 0, h).astype(np.int64)
+        y1 = np.clip(np.floor(centre[:, 1] + radius) + 1, 0, h).astype(np.int64)
+    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
+    return total > 0
+
+
+def surface_depth(
+    grid: Grid, cells: np.ndarray, nearest_depth: np.ndarray, nearest: np.ndarray, footprint_px: np.ndarray,
+    focal: float,
+) -> np.ndarray:
+    """Z-buffer of a sampled surface, footprints filled in (``inf`` = empty).
+
+    ``cells`` is each point's own cell, ``nearest_depth`` the per-cell nearest
+    depth, ``nearest`` marks the points that are nearest in their cell and
+    ``footprint_px`` is each point's footprint radius times the focal length.
+    Each non-empty cell spreads its nearest depth over a disk of
+    ``footprint_px / depth`` pixels around the cell centre (the world footprint
+    projected at that depth), so that the holes between samples are filled.
+    The splat is a cone: its depth grows by one world unit per unit of lateral
+    distance (a surface at 45 degrees), so that a point on a steep surface (a
+    crop's rim) is not hidden by its own nearer neighbours' footprints.
+    """
+    radius = np.zeros(grid.size, dtype=np.float32)
+    radius[cells[nearest]] = footprint_px[nearest]
+    filled = np.flatnonzero(np.isfinite(nearest_depth))
+    depth = nearest_depth[filled]
+    centres = np.stack([(filled % grid.width + 0.5) * grid.cell, (filled // grid.width + 0.5) * grid.cell], axis=1)
+    pt, covered, dist = splat(grid, centres, radius[filled] / (depth * grid.cell))
+    return depth_buffer(grid, covered, depth[pt] * (1.0 + dist * (grid.cell / focal)))
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """Per view (rows) and subcluster (columns), as defined in the module docstring."""
+
+    projected: np.ndarray
+    visible: np.ndarray
+    label: np.ndarray
+    label_area: np.ndarray
+    region_area: np.ndarray
+    """Visible crop area (all subclusters) under the mask region ``label`` (0 where no label)."""
+    region_diameter: np.ndarray
+    """World equivalent diameter of the mask region under ``label`` (0 where no label)."""
+    cell_size: np.ndarray
+    """(views,) world side of a raster cell at the view's median crop depth (0 for a view without crop)."""
+
+    @property
+    def visibility(self) -> np.ndarray:
+        """``v_ij = |V| / |P|`` (0 where ``P`` is empty)."""
+        return _ratio(self.visible, self.projected)
+
+    @property
+    def consistency(self) -> np.ndarray:
+        """``c_ij = max_l |V ∩ M_l| / |V|`` (0 where ``V`` is empty)."""
+        return _ratio(self.label_area, self.visible)
+
+    @property
+    def reliability(self) -> np.ndarray:
+        """``r_ij = v_ij c_ij = max_l |V ∩ M_l| / |P|``."""
+        return _ratio(self.label_area, self.projected)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    out = np.zeros(num.shape, dtype=np.float64)
+    np.divide(num, den, out=out, where=den > 0)
+    return out
+
+
+def subcluster_areas(view: ViewRaster, num_subclusters: int) -> tuple[np.ndarray, ...]:
+    """One view's row of :class:`Evidence`: ``(projected, visible, label, label_area, region_area, region_diameter)``."""
+    cells = np.flatnonzero(view.visible)
+    owner = view.owner[cells]
+    labels = view.labels[cells].astype(np.int64)
+    visible = np.bincount(owner, minlength=num_subclusters)
+    label = np.zeros(num_subclusters, dtype=np.int64)
+    label_area = np.zeros(num_subclusters, dtype=np.int64)
+    region = np.zeros(num_subclusters, dtype=np.float64)
+    region_area = np.zeros(num_subclusters, dtype=np.int64)
+    fg = labels > 0
+    if fg.any():
+        span = int(labels.max()) + 1
+        pairs, counts = np.unique(owner[fg] * span + labels[fg], return_counts=True)
+        subs, labs = pairs // span, pairs % span
+        order = np.lexsort((-labs, counts, subs))  # by subcluster, then count, ties to the smaller label last
+        subs, labs, counts = subs[order], labs[order], counts[order]
+        last = np.flatnonzero(np.r_[subs[1:] != subs[:-1], True])
+        label[subs[last]] = labs[last]
+        label_area[subs[last]] = counts[last]
+        diameters, _ = mask_regions(view)
+        region[subs[last]] = np.nan_to_num(diameters[labs[last]])
+        region_area[subs[last]] = np.bincount(labels[fg], minlength=span)[labs[last]]
+    return view.projected, visible, label, label_area, region_area, region
+
+
+def mask_regions(
+    view: ViewRaster, min_coverage: float = 0.3, max_blocked: float = 0.35
+) -> tuple[np.ndarray, np.ndarray]:
+    """World equivalent diameter of each mask label of the view, and whether it is a clean instance measure.
+
+    Returns ``(diameter, usable)``, indexed by label (NaN where no crop is seen
+    under a label). A label's angular diameter ``a = 2 sqrt(area / pi) / f`` at
+    the front-surface depth ``z`` of the crop under it gives ``d = a z / (1 - a / 2)``
+    (the silhouette lies half a diameter behind the front surface). ``usable``
+    marks labels that do not touch the image border (truncated), have at
+    least ``min_coverage`` of their cells on visible crop points (the cloud
+    explains the mask) and at most ``max_blocked`` of the cells around them
+    where more of the instance could hide (an occluded crop shows only part of
+    its silhouette).
+    """
+    labels = view.labels.astype(np.int64)
+    span = int(labels.max(initial=0)) + 1
+    area = np.bincount(labels, minlength=span)
+    covered = np.bincount(labels, weights=view.visible, minlength=span)
+    lab2d = labels.reshape(view.grid.height, view.grid.width)
+    border = np.unique(np.r_[lab2d[0], lab2d[-1], lab2d[:, 0], lab2d[:, -1]])
+    vis = view.visible & (labels > 0)
+    depth = _median_by_group(labels[vis], view.owner_depth[vis], span)
+    angular = 2.0 * np.sqrt(area * view.grid.cell**2 / np.pi) / view.focal
+    diameter = angular * depth / np.maximum(1.0 - angular / 2.0, 1e-3)
+    usable = (area > 0) & (covered >= min_coverage * np.maximum(area, 1)) & np.isfinite(diameter)
+    usable &= _ring_blocked(lab2d, (view.owner >= 0) & ~view.visible, span) <= max_blocked
+    usable[0] = False
+    usable[border] = False
+    return diameter, usable
+
+
+def _ring_blocked(labels: np.ndarray, hidden_crop: np.ndarray, span: int) -> np.ndarray:
+    """Per label, the fraction of the cells just outside its region that may hide more of it.
+
+    A ring cell may hide the instance when it shows another mask label (a crop in
+    front or touching) or holds a crop point hidden by the environment (a leaf in
+    front of the rest of the fruit). Indexed by label.
+    """
+    hidden = hidden_crop.reshape(labels.shape)
+    ring_total = np.zeros(span)
+    ring_blocked = np.zeros(span)
+    for shift in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        neighbour = np.roll(labels, shift, axis=(0, 1))
+        edge = (neighbour > 0) & (neighbour != labels)
+        blocked = (labels > 0) | hidden
+        ring_total += np.bincount(neighbour[edge], minlength=span)
+        ring_blocked += np.bincount(neighbour[edge & blocked], minlength=span)
+    return np.divide(ring_blocked, ring_total, out=np.zeros(span), where=ring_total > 0)
+
+
+def _median_by_group(groups: np.ndarray, values: np.ndarray, span: int) -> np.ndarray:
+    """Median of ``values`` per integer group id in ``[0, span)`` (NaN for empty groups)."""
+    out = np.full(span, np.nan)
+    if len(groups) == 0:
+        return out
+    order = np.lexsort((values, groups))
+    g, v = groups[order], values[order]
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+    ends = np.r_[starts[1:], len(g)]
+    mid_lo = v[(starts + ends - 1) // 2]
+    mid_hi = v[(starts + ends) // 2]
+    out[g[starts]] = 0.5 * (mid_lo + mid_hi)
+    return out

@@ -1,0 +1,606 @@
+"""Counting crop instances in a crop point cloud, with an environment cloud, cameras and 2D instance masks.
+
+Pipeline (``method.md`` sections 3 to 5): DBSCAN superclusters of the crop
+cloud (outliers dropped); subclusters of each supercluster; per masked view a
+raster z-buffer of the environment and crop clouds giving each subcluster's
+occlusion-free and occlusion-aware areas and its mask label; signed affinity
+between the subclusters of a supercluster; a partition of that signed graph;
+the count is the number of communities over all superclusters.
+
+The paper variants (``baseline`` ... ``full``) split each supercluster into K
+k-means subclusters. ``cropnerf+`` (the default) changes five things, each
+scale-free and with no per-crop parameter:
+
+1. *Instance size from the data*: the diameter ``d`` of a crop is estimated
+   from the masks (area of each unoccluded mask instance the crop cloud
+   explains, at the depth of the crop under it; 40th percentile over views
+   and instances). Subclusters
+   are about ``subcluster_size * d`` across (k-means started from the occupied
+   voxels of that side), so their number follows the supercluster's extent
+   instead of a fixed K that caps the count of chained clusters.
+2. *Votes by real visibility*: a view votes on a pair only with labels that
+   hold a majority of each subcluster's visible area, weighted by both
+   reliabilities (``r = v c``); a same-label vote counts less when the mask
+   region is larger than one instance (``(1.1 d / D)^4``: merged masks), a
+   different-label vote counts fully.
+3. *Correlation clustering*: greedy additive edge contraction of the signed
+   graph (instead of label propagation, which stops in local optima), never
+   joining subclusters more than ``1.6 d`` apart (two touching crops are about
+   ``2 d`` across).
+4. *Mask support*: communities seen mostly off the masks (floaters, leaks onto
+   leaves) are dropped; adjacent communities with no evidence against each
+   other are joined while they fit in one instance.
+5. *Ownership*: a real instance covers, in some view, most of the crop seen
+   under its mask region (and a fair share of an instance's area); pieces of
+   an instance (a subcluster across a contact, rim points with a neighbour's
+   label) never do, and join their most affine neighbour.
+"""
+
+from __future__ import annotations
+
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence, Union
+
+import numpy as np
+
+from cropnerf_ns.counting.config import CountingConfig
+from cropnerf_ns.counting.evidence import (
+    Blocks,
+    Clouds,
+    Evidence,
+    mask_regions,
+    rasterise_view,
+    subcluster_areas,
+)
+from cropnerf_ns.counting.merge import (
+    greedy_additive_contraction,
+    positive_components,
+    signed_affinity,
+    signed_label_propagation,
+)
+from cropnerf_ns.counting.partition import (
+    kmeans_subclusters,
+    local_spacing,
+    point_spacing,
+    superclusters,
+    voxel_subclusters,
+)
+from cropnerf_ns.data.cameras import Camera
+
+MaskSource = Union[np.ndarray, Callable[[], np.ndarray]]
+"""An (H, W) integer instance mask, or a function that loads it (masks are read one view at a time)."""
+Progress = Callable[[str, int, int], None]
+"""Called as ``progress(stage, done, total)``."""
+
+VIEW_WORKERS = 2
+"""Views rasterised at once (threads)."""
+SIZE_VIEWS = 24
+"""Masked views (evenly spread) used to estimate the instance diameter."""
+REGROUP = 0.3
+"""cropnerf+: superclusters are regrouped so that parts closer than this many instance diameters share one
+(a sparse or holed cloud must not split an instance across superclusters, which are never merged)."""
+MIN_POINTS_FRACTION = 0.25
+"""cropnerf+: DBSCAN's min_points is at most this fraction of the points a surface puts within eps."""
+MIN_SIZE_SAMPLES = 10
+"""Fewest unoccluded mask instances for the size estimate before occluded ones are used as well."""
+SIZE_QUANTILE = 40.0
+"""Percentile of the mask instances' diameters taken as the instance diameter: below the median, as the
+regions that pass the occlusion filter are biased upwards by merged masks, not downwards."""
+BLOCK_SPACINGS = 16.0
+"""Side of the environment blocks culled per view, in crop point spacings."""
+
+
+class CountingError(ValueError):
+    """The inputs cannot be counted; the message says what is wrong and how to fix it."""
+
+
+@dataclass(frozen=True)
+class InstanceStats:
+    """One counted instance, in the frame and units of the input clouds."""
+
+    id: int
+    centroid: np.ndarray
+    num_points: int
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    diameter: float
+    """Equivalent diameter: mean of the two largest principal extents (5-95 % range / 0.9, exact for a sphere)."""
+
+
+@dataclass(frozen=True)
+class CountingResult:
+    """The count, a per-point instance label (-1 = noise) for the input crop cloud, and per-instance stats."""
+
+    count: int
+    labels: np.ndarray
+    instances: tuple[InstanceStats, ...]
+    config: CountingConfig
+    num_superclusters: int = 0
+    total_subclusters: int = 0
+    instance_diameter: float | None = None
+    """cropnerf+: the diameter estimated from the masks (scene units); None for the paper variants."""
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+
+def count_instances(
+    crop_points: np.ndarray,
+    env_points: np.ndarray,
+    cameras: Sequence[Camera],
+    masks: Sequence[MaskSource],
+    config: CountingConfig = CountingConfig(),
+    normalisation_scale: float = 1.0,
+    progress: Progress | None = None,
+) -> CountingResult:
+    """Count the crop instances of ``crop_points``.
+
+    ``crop_points`` (N, 3) and ``env_points`` (M, 3, the whole scene, crop
+    included) are in the cameras' world frame and units; ``cameras[j]`` took
+    ``masks[j]`` (0 = background, 1..L = instances of that view only).
+    ``normalisation_scale`` is nerfstudio's normalised units per scene unit
+    (:func:`cropnerf_ns.data.normalisation.normalisation_scale`; 1 for clouds
+    already normalised), applied to ``config.dbscan_eps``.
+    """
+    crop = _check_points(crop_points, "crop cloud")
+    env = _check_points(env_points, "environment cloud")
+    if len(cameras) != len(masks):
+        raise CountingError(f"got {len(cameras)} cameras but {len(masks)} masks; give one mask per camera")
+    if not len(cameras):
+        raise CountingError("no masked view; counting needs instance masks for some views (instances/*.png)")
+    if not (np.isfinite(normalisation_scale) and normalisation_scale > 0):
+        raise CountingError(f"normalisation_scale must be a positive number, got {normalisation_scale}")
+    report = progress or (lambda stage, done, total: None)
+    n_input = len(crop)
+    if n_input == 0:
+        return _empty(n_input, config, "the crop cloud is empty: count 0")
+
+    origin = crop.mean(axis=0)
+    cameras = [_shifted(cam, origin) for cam in cameras]
+    crop_local = (crop - origin).astype(np.float32)
+    env_local = (env - origin).astype(np.float32)
+
+    report("superclusters", 0, 1)
+    eps = config.dbscan_eps / normalisation_scale
+    min_points = config.dbscan_min_points
+    if config.variant == "cropnerf+":
+        min_points = _density_min_points(crop_local, eps, min_points, config.seed)
+    super_labels = superclusters(crop_local, eps, min_points)
+    report("superclusters", 1, 1)
+    kept = np.flatnonzero(super_labels >= 0)
+    if len(kept) == 0:
+        return _empty(n_input, config, "every crop point is a DBSCAN outlier (no supercluster): count 0")
+    points = crop_local[kept]
+    groups = super_labels[kept]
+    num_super = int(groups.max()) + 1
+    crop_spacing = point_spacing(points, config.seed)
+    env_spacing = point_spacing(env_local, config.seed) if len(env_local) > 1 else crop_spacing
+    env_spacing = env_spacing or crop_spacing
+    crop_footprint = local_spacing(points, crop_spacing)
+    blocks, order = Blocks.sort(env_local, BLOCK_SPACINGS * crop_spacing)
+    env_local = env_local[order]
+    env_footprint = local_spacing(env_local, env_spacing)
+
+    diameter = None
+    if config.variant == "cropnerf+":
+        probe = Clouds(
+            points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
+        )
+        diameter = _estimate_diameter(cameras, masks, probe, config, report)
+        groups = superclusters(points, max(eps, REGROUP * diameter), 1)
+        num_super = int(groups.max()) + 1
+        sub = _subclusters(points, groups, num_super, config, crop_spacing, side=config.subcluster_size * diameter)
+    else:
+        sub = _subclusters(points, groups, num_super, config, crop_spacing, side=None)
+    num_sub = int(sub.max()) + 1
+    sub_group = np.zeros(num_sub, dtype=np.int64)
+    sub_group[sub] = groups
+
+    clouds = Clouds(
+        points, sub, num_sub, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
+    )
+    evidence = _gather_evidence(cameras, masks, clouds, config, report)
+    if not evidence.projected.any():
+        raise CountingError(
+            "the crop cloud projects into none of the masked views; are the clouds in the frame of"
+            " transforms.json (scene units, not nerfstudio's normalised frame)?"
+        )
+
+    centroids = _subcluster_centroids(points, sub, num_sub)
+    community = np.full(num_sub, -1, dtype=np.int64)
+    next_id = 0
+    for g in range(num_super):
+        members = np.flatnonzero(sub_group == g)
+        local, affinity = _merge(evidence, members, centroids[members], diameter, config)
+        if config.variant == "cropnerf+":
+            local = _resolve_fragments(
+                local, members, evidence, affinity, centroids[members], diameter,
+                config.subcluster_size * diameter,
+            )
+        keep = local >= 0
+        community[members[keep]] = local[keep] + next_id
+        next_id += int(local.max(initial=-1)) + 1
+    point_label = community[sub]
+    labels = np.full(n_input, -1, dtype=np.int64)
+    labels[kept] = point_label
+    labels = _renumber(labels)
+    instances = _instance_stats(crop, labels)
+    notes = () if instances else ("no instance found: count 0",)
+    for note in notes:
+        warnings.warn(note, stacklevel=2)
+    return CountingResult(
+        count=len(instances),
+        labels=labels,
+        instances=instances,
+        config=config,
+        num_superclusters=num_super,
+        total_subclusters=num_sub,
+        instance_diameter=diameter,
+        warnings=notes,
+    )
+
+
+def _check_points(points: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.size == 0:
+        return arr.reshape(0, 3)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise CountingError(f"the {name} must be an (N, 3) array of points, got shape {arr.shape}")
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise CountingError(
+            f"the {name} has {int(bad.sum())} points with NaN or infinite coordinates; remove them before counting"
+        )
+    return arr
+
+
+def _density_min_points(points: np.ndarray, eps: float, min_points: int, seed: int) -> int:
+    """``min_points`` lowered for sparse clouds: a surface of spacing ``s`` puts ``pi eps^2 / s^2`` points within eps."""
+    spacing = point_spacing(points, seed)
+    if spacing <= 0:
+        return min_points
+    expected = np.pi * eps**2 / spacing**2
+    return int(max(3, min(min_points, round(MIN_POINTS_FRACTION * expected))))
+
+
+def _shifted(camera: Camera, origin: np.ndarray) -> Camera:
+    """The camera in a frame translated by ``-origin`` (keeps float32 projection precise far from 0)."""
+    c2w = camera.camera_to_world.copy()
+    c2w[:3, 3] -= origin
+    return replace(camera, camera_to_world=c2w)
+
+
+def _load_mask(source: MaskSource, camera: Camera, index: int) -> np.ndarray:
+    mask = source() if callable(source) else source
+    mask = np.asarray(mask)
+    if mask.shape != (camera.height, camera.width):
+        raise CountingError(
+            f"mask of view {index} is {mask.shape[1] if mask.ndim == 2 else mask.shape}x"
+            f"{mask.shape[0] if mask.ndim == 2 else ''} but its camera is {camera.width}x{camera.height};"
+            " masks must match the image size"
+        )
+    if not np.issubdtype(mask.dtype, np.integer):
+        raise CountingError(f"mask of view {index} has dtype {mask.dtype}; masks hold integer labels")
+    return mask
+
+
+def _map_views(
+    work: Callable[[int, np.ndarray], object],
+    masks: Sequence[MaskSource],
+    cameras: Sequence[Camera],
+    order: Sequence[int],
+    stage: str,
+    report: Progress,
+) -> list:
+    """``[work(j, mask_j) for j in order]``, two views at a time (numpy releases the GIL in the heavy steps).
+
+    Each task loads its own mask, so at most one mask per worker is in memory.
+    """
+
+    def task(j: int):
+        return work(j, _load_mask(masks[j], cameras[j], j))
+
+    results = []
+    with ThreadPoolExecutor(max_workers=VIEW_WORKERS) as pool:
+        for done, result in enumerate(pool.map(task, order)):
+            results.append(result)
+            report(stage, done + 1, len(order))
+    return results
+
+
+def _estimate_diameter(
+    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig, report: Progress
+) -> float:
+    """Diameter of the mask instances the crop cloud explains (scene units; :data:`SIZE_QUANTILE`), over
+    evenly spread views."""
+    order = np.unique(np.linspace(0, len(cameras) - 1, min(SIZE_VIEWS, len(cameras))).round().astype(int))
+
+    def measure(j: int, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        view = rasterise_view(cameras[j], mask, clouds, config.raster_cell, config.footprint, config.depth_tolerance)
+        if view is None:
+            return np.zeros(0), np.zeros(0)
+        diameters, usable = mask_regions(view)
+        return diameters[usable], diameters[mask_regions(view, max_blocked=1.0)[1]]
+
+    measured = _map_views(measure, masks, cameras, order.tolist(), "instance size", report)
+    sizes = [m[0] for m in measured]
+    loose = [m[1] for m in measured]
+    sizes = np.concatenate(sizes) if sizes else np.zeros(0)
+    if len(sizes) < MIN_SIZE_SAMPLES:  # too few unoccluded instances: accept occluded ones too
+        sizes = np.concatenate(loose) if loose else np.zeros(0)
+    sizes = sizes[np.isfinite(sizes)]
+    if len(sizes) == 0:
+        return float(_fallback_diameter(clouds))
+    return float(np.percentile(sizes, SIZE_QUANTILE))
+
+
+def _fallback_diameter(clouds: Clouds) -> float:
+    """With no usable mask instance: the median supercluster's size."""
+    extents = [
+        np.ptp(clouds.crop[clouds.subcluster == g], axis=0).max() for g in range(clouds.num_subclusters)
+    ]
+    return float(np.median(extents)) if extents else 1.0
+
+
+def _subclusters(
+    points: np.ndarray, groups: np.ndarray, num_super: int, config: CountingConfig, spacing: float,
+    side: float | None,
+) -> np.ndarray:
+    """Global subcluster index per point: K k-means clusters per supercluster, or voxel-seeded of ``side``.
+
+    k-means runs on the points pooled in voxels of two crop spacings (voxel-seeded: a quarter of ``side``).
+    """
+    sub = np.zeros(len(points), dtype=np.int64)
+    order = np.argsort(groups, kind="stable")
+    bounds = np.searchsorted(groups[order], np.arange(num_super + 1))
+    offset = 0
+    for g in range(num_super):
+        idx = order[bounds[g] : bounds[g + 1]]
+        pts = points[idx].astype(np.float64)
+        if side is None:
+            local = kmeans_subclusters(pts, config.num_subclusters, config.seed, 2.0 * spacing)
+        else:
+            local = voxel_subclusters(pts, side, max(2.0 * spacing, side / 4))
+        sub[idx] = local + offset
+        offset += int(local.max()) + 1
+    return sub
+
+
+def _gather_evidence(
+    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig, report: Progress
+) -> Evidence:
+
+    def observe(j: int, mask: np.ndarray) -> tuple[tuple[np.ndarray, ...], float]:
+        view = rasterise_view(cameras[j], mask, clouds, config.raster_cell, config.footprint, config.depth_tolerance)
+        if view is None:
+            return tuple(np.zeros(clouds.num_subclusters) for _ in range(6)), 0.0
+        return subcluster_areas(view, clouds.num_subclusters), view.cell_size
+
+    observed = _map_views(observe, masks, cameras, list(range(len(cameras))), "views", report)
+    rows = [o[0] for o in observed]
+    cells = [o[1] for o in observed]
+    columns = [np.stack([row[k] for row in rows]).astype(np.int32) for k in range(5)]
+    return Evidence(
+        *columns, region_diameter=np.stack([row[5] for row in rows]).astype(np.float32), cell_size=np.array(cells)
+    )
+
+
+def _subcluster_centroids(points: np.ndarray, sub: np.ndarray, num_sub: int) -> np.ndarray:
+    """Centroid (n, 3) of every subcluster."""
+    centroids = np.zeros((num_sub, 3))
+    np.add.at(centroids, sub, points)
+    return centroids / np.bincount(sub, minlength=num_sub)[:, None]
+
+
+def _merge(
+    evidence: Evidence, members: np.ndarray, centroids: np.ndarray, diameter: float | None, config: CountingConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Community per subcluster of one supercluster (``members``: global subcluster indices), and the affinity."""
+    if len(members) == 1:
+        return np.zeros(1, dtype=np.int64), np.zeros((1, 1))
+    label = evidence.label[:, members]
+    agreement = None
+    if config.variant == "baseline":
+        weight = (label > 0).astype(np.float64)
+    elif config.variant == "visibility":
+        weight = evidence.visibility[:, members]
+    elif config.variant == "consistency":
+        weight = evidence.consistency[:, members]
+    elif config.variant in ("both", "full"):
+        weight = evidence.reliability[:, members]
+    else:
+        majority = evidence.consistency[:, members] > 0.5
+        weight = np.where(majority, evidence.reliability[:, members], 0.0)
+        region = evidence.region_diameter[:, members].astype(np.float64)
+        trusted = np.divide(TRUSTED_REGION * diameter, region, out=np.ones_like(region), where=region > 0)
+        agreement = np.minimum(trusted, 1.0) ** AGREEMENT_POWER
+    affinity = signed_affinity(weight, label, agreement)
+    if config.variant == "full":
+        return signed_label_propagation(affinity, seed=config.seed), affinity
+    if config.variant == "cropnerf+":
+        return greedy_additive_contraction(affinity, centroids, MAX_SPAN * diameter), affinity
+    return positive_components(affinity), affinity
+
+
+MIN_SUPPORT = 0.25
+"""cropnerf+: a community whose visible area lies on crop masks less than this is not a crop (floaters, leaks)."""
+MAX_SPAN = 1.6
+"""cropnerf+: the subcluster centroids of one instance lie within this many instance diameters."""
+TRUSTED_REGION = 1.1
+"""cropnerf+: a mask region up to this many instance diameters across is trusted to hold one instance."""
+AGREEMENT_POWER = 4.0
+"""cropnerf+: a larger region's same-label vote is scaled by ``(TRUSTED_REGION d / D)^AGREEMENT_POWER``
+(a region of two merged crops, about 1.4 d, then votes a third)."""
+
+
+def _resolve_fragments(
+    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
+    diameter: float, side: float,
+) -> np.ndarray:
+    """cropnerf+ step 4: drop communities the masks do not show as crops, join fragments (-1 = dropped).
+
+    Communities seen mostly off the masks are dropped; then adjacent communities
+    (subcluster centroids within 1.5 subcluster sides) with no evidence against
+    each other (summed affinity >= 0) are joined, most affine first, while their
+    union fits in one instance (:data:`MAX_SPAN`). Communities never seen in any
+    masked view that joined nothing are dropped (no mask can count them).
+    """
+    n_comm = int(local.max()) + 1
+    onehot = np.zeros((len(local), n_comm))
+    onehot[np.arange(len(local)), local] = 1.0
+    visible = onehot.T @ evidence.visible[:, members].sum(axis=0)
+    labelled = onehot.T @ evidence.label_area[:, members].sum(axis=0)
+    seen = visible > 0
+    alive = ~seen | (labelled >= MIN_SUPPORT * visible)
+    comm_affinity = onehot.T @ affinity @ onehot
+    dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
+    near = _group_reduce(dist, local, np.minimum)
+    far = _group_reduce(dist, local, np.maximum)
+    while True:
+        ok = alive[:, None] & alive[None] & ~np.eye(n_comm, dtype=bool)
+        ok &= (near <= 1.5 * side) & (far <= MAX_SPAN * diameter) & (comm_affinity >= 0)
+        if not ok.any():
+            break
+        score = np.where(ok, comm_affinity, -np.inf)
+        a, b = np.unravel_index(np.argmax(score), score.shape)
+        a, b = min(a, b), max(a, b)
+        local[local == b] = a
+        comm_affinity[a] += comm_affinity[b]
+        comm_affinity[:, a] += comm_affinity[:, b]
+        near[a] = near[:, a] = np.minimum(near[a], near[b])
+        far[a] = far[:, a] = np.maximum(far[a], far[b])
+        seen[a] |= seen[b]
+        alive[b] = False
+    drop = ~alive | ~seen
+    local = _compact_communities(np.where(drop[local], -1, local))
+    return _attach_unowned(local, members, evidence, affinity, centroids, diameter, side)
+
+
+def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.ndarray:
+    """``ufunc`` of ``matrix`` over every (group a rows, group b columns) block: (groups, groups)."""
+    order = np.argsort(group, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(group[order]) != 0])
+    rows = ufunc.reduceat(matrix[order], starts, axis=0)
+    return ufunc.reduceat(rows[:, order], starts, axis=1)
+
+
+MIN_OWNERSHIP = 0.5
+"""cropnerf+: an instance covers at least this share of the crop seen under its mask region, in some view."""
+MIN_SEEN_AREA = 0.15
+"""cropnerf+: ... and shows, in its best view, at least this fraction of an instance's area on a mask."""
+
+
+def _attach_unowned(
+    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
+    diameter: float, side: float,
+) -> np.ndarray:
+    """Join each community that never owns a mask region to its most affine adjacent community.
+
+    A community owns the mask region under its dominant label in a view when it
+    covers at least :data:`MIN_OWNERSHIP` of the visible crop area there. A real
+    instance does so in some view; a piece of an instance (a subcluster across
+    a contact, rim points labelled with the neighbour) never does, or only with
+    a sliver (less than :data:`MIN_SEEN_AREA` of the area of one instance of
+    ``diameter``). Smallest first; the union must fit in one instance
+    (:data:`MAX_SPAN`).
+    """
+    if local.max(initial=-1) < 1:
+        return local
+    ownership = _ownership(local, members, evidence, diameter)
+    dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
+    sizes = np.bincount(local[local >= 0])
+    for c in np.argsort(sizes, kind="stable"):
+        inside = local == c
+        if ownership[c] >= MIN_OWNERSHIP or not inside.any():
+            continue
+        others = (local >= 0) & ~inside
+        near = others & (dist[inside].min(axis=0) <= 1.5 * side)
+        if not near.any():
+            continue
+        targets = np.unique(local[near])
+        span = [dist[np.ix_(inside, local == t)].max() for t in targets]
+        score = [affinity[np.ix_(inside, local == t)].sum() for t in targets]
+        fits = [k for k in range(len(targets)) if span[k] <= MAX_SPAN * diameter]
+        if fits:
+            best = max(fits, key=lambda k: score[k])
+            local[inside] = targets[best]
+    return _compact_communities(local)
+
+
+def _ownership(local: np.ndarray, members: np.ndarray, evidence: Evidence, diameter: float) -> np.ndarray:
+    """Per community, the largest share over views of the visible crop under a mask region that it covers,
+    counting only views where it covers at least :data:`MIN_SEEN_AREA` of an instance's area."""
+    n_comm = int(local.max()) + 1
+    label = evidence.label[:, members]
+    area = evidence.label_area[:, members]
+    total = evidence.region_area[:, members]
+    view, node = np.nonzero(label > 0)
+    keep = local[node] >= 0
+    view, node = view[keep], node[keep]
+    share = np.zeros(n_comm)
+    if len(view) == 0:
+        return share
+    span = int(label.max()) + 1
+    keys = (view * n_comm + local[node]) * span + label[view, node]
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    covered = np.bincount(inverse.reshape(-1), weights=area[view, node])
+    region = np.zeros(len(uniq))
+    region[inverse.reshape(-1)] = total[view, node]
+    key_view = uniq // (span * n_comm)
+    instance_cells = np.pi / 4 * (diameter / np.maximum(evidence.cell_size[key_view], 1e-12)) ** 2
+    ratio = np.where(covered >= MIN_SEEN_AREA * instance_cells, covered / np.maximum(region, 1), 0.0)
+    np.maximum.at(share, (uniq // span) % n_comm, ratio)
+    return share
+
+
+def _compact_communities(local: np.ndarray) -> np.ndarray:
+    """Community ids 0..m-1 without gaps, -1 kept."""
+    out = np.full(len(local), -1, dtype=np.int64)
+    keep = local >= 0
+    if keep.any():
+        out[keep] = np.unique(local[keep], return_inverse=True)[1].reshape(-1)
+    return out
+
+
+def _renumber(labels: np.ndarray) -> np.ndarray:
+    """Instance ids 0..n-1 in order of first point; -1 stays."""
+    out = np.full(len(labels), -1, dtype=np.int64)
+    valid = labels >= 0
+    if valid.any():
+        uniq, first, inverse = np.unique(labels[valid], return_index=True, return_inverse=True)
+        rank = np.empty(len(uniq), dtype=np.int64)
+        rank[np.argsort(first)] = np.arange(len(uniq))
+        out[valid] = rank[inverse.reshape(-1)]
+    return out
+
+
+def _instance_stats(points: np.ndarray, labels: np.ndarray) -> tuple[InstanceStats, ...]:
+    stats = []
+    for i in range(int(labels.max(initial=-1)) + 1):
+        pts = points[labels == i]
+        centroid = pts.mean(axis=0)
+        diameter = 0.0
+        if len(pts) >= 3:
+            centred = pts - centroid
+            _, _, axes = np.linalg.svd(centred[:: max(1, len(pts) // 5000)], full_matrices=False)
+            proj = centred @ axes[:2].T
+            lo, hi = np.percentile(proj, [5, 95], axis=0)
+            diameter = float(np.mean(hi - lo) / 0.9)
+        stats.append(
+            InstanceStats(
+                id=i,
+                centroid=centroid,
+                num_points=len(pts),
+                bbox_min=pts.min(axis=0),
+                bbox_max=pts.max(axis=0),
+                diameter=diameter,
+            )
+        )
+    return tuple(stats)
+
+
+def _empty(n: int, config: CountingConfig, note: str) -> CountingResult:
+    warnings.warn(note, stacklevel=3)
+    return CountingResult(
+        count=0, labels=np.full(n, -1, dtype=np.int64), instances=(), config=config, warnings=(note,)
+    )

@@ -1,0 +1,77 @@
+"""Small analytic scenes for the counting tests: spheres (crops), walls (occluders), ring cameras, exact masks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cropnerf_ns.data.cameras import Camera
+
+
+def sphere_points(center, radius: float, spacing: float, rng: np.random.Generator) -> np.ndarray:
+    """Random points on a sphere surface, about one per ``spacing**2``."""
+    n = max(8, int(4 * np.pi * radius**2 / spacing**2))
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return np.asarray(center, float) + radius * v
+
+
+def wall_points(center, half_width: float, half_height: float, spacing: float, rng) -> np.ndarray:
+    """Random points on a vertical wall (plane y = center[1]), x and z within the half sizes."""
+    n = max(8, int(4 * half_width * half_height / spacing**2))
+    x = rng.uniform(-half_width, half_width, n)
+    z = rng.uniform(-half_height, half_height, n)
+    return np.asarray(center, float) + np.stack([x, np.zeros(n), z], axis=1)
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera-to-world (OpenGL axes: the camera looks along -z) from ``eye`` towards ``target``."""
+    eye, target, up = (np.asarray(a, float) for a in (eye, target, up))
+    back = eye - target
+    back /= np.linalg.norm(back)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(back, right)
+    c2w = np.eye(4)
+    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, true_up, back, eye
+    return c2w
+
+
+def ring_cameras(n: int, radius: float, height: float, target=(0, 0, 0), width=160, height_px=120, fov_deg=40.0,
+                 start_deg: float = 0.0, distortion=None) -> list[Camera]:
+    """``n`` cameras on a horizontal circle looking at ``target``."""
+    f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
+    cams = []
+    for a in np.radians(start_deg) + np.linspace(0, 2 * np.pi, n, endpoint=False):
+        eye = np.asarray(target, float) + [radius * np.cos(a), radius * np.sin(a), height]
+        cams.append(
+            Camera(fx=f, fy=f, cx=width / 2, cy=height_px / 2, width=width, height=height_px,
+                   camera_to_world=look_at(eye, target),
+                   distortion=np.zeros(6) if distortion is None else np.asarray(distortion, float))
+        )
+    return cams
+
+
+def render_mask(camera: Camera, centers, radii, walls=()) -> tuple[np.ndarray, np.ndarray]:
+    """Exact instance mask by ray casting: ``(labels (H, W) int32 with sphere i as i + 1, hit sphere index or -1)``.
+
+    ``walls`` are ``(center, half_width, half_height)`` of planes y = const that hide what lies behind them.
+    """
+    origins, dirs = camera.pixel_rays()
+    best = np.full(len(dirs), np.inf)
+    hit = np.full(len(dirs), -1)
+    for i, (c, r) in enumerate(zip(np.asarray(centers, float), radii)):
+        oc = origins - c
+        b = np.sum(oc * dirs, axis=1)
+        disc = b**2 - (np.sum(oc * oc, axis=1) - r**2)
+        t = -b - np.sqrt(np.maximum(disc, 0))
+        ok = (disc > 0) & (t > 0) & (t < best)
+        best[ok], hit[ok] = t[ok], i
+    for center, hw, hh in walls:
+        center = np.asarray(center, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (center[1] - origins[:, 1]) / dirs[:, 1]
+        p = origins + t[:, None] * dirs
+        ok = (t > 0) & (t < best) & (np.abs(p[:, 0] - center[0]) <= hw) & (np.abs(p[:, 2] - center[2]) <= hh)
+        best[ok], hit[ok] = t[ok], -2
+    labels = np.where(hit >= 0, hit + 1, 0).reshape(camera.height, camera.width).astype(np.int32)
+    return labels, hit.reshape(camera.height, camera.width)

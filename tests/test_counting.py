@@ -1,0 +1,251 @@
+"""Counting module on small analytic scenes with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from counting_scenes import render_mask, ring_cameras, sphere_points, wall_points
+from cropnerf_ns.counting import CountingConfig, CountingError, count_instances
+from cropnerf_ns.counting.evidence import Blocks, Clouds, rasterise_view, subcluster_areas
+from cropnerf_ns.counting.merge import (
+    greedy_additive_contraction,
+    partition_objective,
+    positive_components,
+    signed_affinity,
+    signed_label_propagation,
+)
+from cropnerf_ns.counting.partition import local_spacing, point_spacing
+from cropnerf_ns.counting.raster import Grid, project, splat
+from cropnerf_ns.data.cameras import Camera
+
+SPACING = 0.003
+RADIUS = 0.03
+
+
+def _scene(centers, radii, seed=0, n_views=16, walls=(), wall_spacing=0.004, width=160, height=120):
+    rng = np.random.default_rng(seed)
+    crop = np.concatenate([sphere_points(c, r, SPACING, rng) for c, r in zip(centers, radii)])
+    env = [crop] + [wall_points(c, hw, hh, wall_spacing, rng) for c, hw, hh in walls]
+    cams = ring_cameras(n_views, 0.6, 0.15, width=width, height_px=height)
+    masks = [render_mask(c, centers, radii, walls)[0] for c in cams]
+    return crop, np.concatenate(env), cams, masks
+
+
+def test_project_matches_camera_model_with_distortion():
+    cams = ring_cameras(3, 0.6, 0.1, distortion=[0.05, -0.02, 0.001, 0.0, 0.001, -0.002])
+    pts = np.random.default_rng(1).uniform(-0.1, 0.1, (500, 3))
+    for cam in cams:
+        uv, depth = project(cam, pts.astype(np.float32))
+        ref_uv, ref_depth = cam.project(pts)
+        np.testing.assert_allclose(uv, ref_uv, atol=2e-3)
+        np.testing.assert_allclose(depth, ref_depth, rtol=1e-5)
+
+
+def test_one_sphere_in_k_subclusters_counts_one():
+    crop, env, cams, masks = _scene([(0, 0, 0)], [RADIUS])
+    for k in (6, 10, 15):
+        res = count_instances(crop, env, cams, masks, CountingConfig(variant="both", num_subclusters=k))
+        assert res.total_subclusters == k
+        assert res.count == 1
+    # (the paper's signed label propagation can stop at two communities of one sphere, e.g. K = 10 here:
+    # each half's nodes prefer their half, a local optimum; cropnerf+ contracts greedily first)
+    res = count_instances(crop, env, cams, masks, CountingConfig())
+    assert res.total_subclusters > 6 and res.count == 1
+    assert res.instance_diameter == pytest.approx(2 * RADIUS, rel=0.15)
+    (inst,) = res.instances
+    np.testing.assert_allclose(inst.centroid, 0.0, atol=0.003)
+    assert inst.diameter == pytest.approx(2 * RADIUS, rel=0.1)
+    assert inst.num_points == len(crop)
+
+
+def test_two_touching_spheres_with_sometimes_merged_masks_count_two():
+    centers, radii = [(0, 0, 0), (2 * RADIUS, 0, 0)], [RADIUS, RADIUS]
+    crop, env, cams, masks = _scene(centers, radii, n_views=20)
+    merged = [m.copy() for m in masks]
+    for j in range(0, len(merged), 3):  # every third view merges the two instances
+        merged[j][merged[j] == 2] = 1
+    for variant in ("cropnerf+", "full"):
+        res = count_instances(crop, env, cams, merged, CountingConfig(variant=variant))
+        assert res.num_superclusters == 1
+        assert res.count == 2, variant
+        # each sphere's points end up (almost) all in one instance
+        truth = np.repeat([0, 1], [len(sphere_points(c, r, SPACING, np.random.default_rng(0))) for c, r in zip(centers, radii)])
+        for t in (0, 1):
+            assert np.bincount(res.labels[truth == t] + 1).max() >= 0.8 * np.sum(truth == t)
+
+
+def _evidence(crop, env, cams, masks, groups=None):
+    groups = np.zeros(len(crop), dtype=np.int64) if groups is None else groups
+    cs, es = point_spacing(crop), point_spacing(env)
+    blocks, order = Blocks.sort(env, 16 * cs)
+    env = env[order].astype(np.float32)
+    clouds = Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
+                    cs, es, local_spacing(crop, cs), local_spacing(env, es), blocks)
+    rows = []
+    for cam, mask in zip(cams, masks):
+        cfg = CountingConfig()
+        view = rasterise_view(cam, mask, clouds, cfg.raster_cell, cfg.footprint, cfg.depth_tolerance)
+        rows.append(subcluster_areas(view, clouds.num_subclusters))
+    projected = np.array([r[0] for r in rows])
+    visible = np.array([r[1] for r in rows])
+    return projected, visible, np.array([r[3] for r in rows])
+
+
+def _exact_visibility(cams, walls):
+    """Visible fraction of the sphere's silhouette per view, by ray casting."""
+    seen = np.array([np.count_nonzero(render_mask(c, [(0, 0, 0)], [RADIUS], walls)[0]) for c in cams])
+    whole = np.array([np.count_nonzero(render_mask(c, [(0, 0, 0)], [RADIUS])[0]) for c in cams])
+    return seen / whole
+
+
+def test_sphere_behind_a_wall_has_low_visibility_there():
+    walls = [((0, -0.25, 0), 0.2, 0.12)]
+    crop, env, cams, masks = _scene([(0, 0, 0)], [RADIUS], walls=walls, n_views=24)
+    projected, visible, label_area = _evidence(crop, env, cams, masks)
+    v = visible[:, 0] / projected[:, 0]
+    exact = _exact_visibility(cams, walls)
+    hidden, clear = exact == 0, exact == 1
+    assert hidden.sum() >= 3 and clear.sum() >= 12
+    assert np.all(v[hidden] < 0.05) and np.all(label_area[hidden, 0] == 0)
+    assert np.all(v[clear] > 0.9)  # a few cells hold only back-surface samples (holes in the front)
+    assert np.abs(v - exact).max() < 0.15
+
+
+def test_occlusion_holds_when_the_cloud_is_sparse_relative_to_the_pixels():
+    # a wall sampled every 1.2 cm (over 20 px apart at 640x480) still hides the sphere behind it
+    walls = [((0, -0.2, 0), 0.2, 0.15)]
+    crop, env, cams, masks = _scene([(0, 0, 0)], [RADIUS], walls=walls, wall_spacing=0.012, n_views=24,
+                                    width=640, height=480)
+    exact = _exact_visibility(cams, walls)
+    # views where the wall hides the sphere with a margin of two wall samples (its sampled edge is ragged)
+    hidden = _exact_visibility(cams, [(c, hw - 0.024, hh - 0.024) for c, hw, hh in walls]) == 0
+    j = int(np.flatnonzero(hidden)[0])
+    assert 0.012 * cams[j].fx / 0.45 > 20  # wall samples are more than 20 px apart
+    projected, visible, _ = _evidence(crop, env, cams, masks)
+    v = visible[:, 0] / projected[:, 0]
+    assert hidden.sum() >= 3 and np.all(v[hidden] < 0.02)
+    assert np.all(v[exact == 1] > 0.9)  # (the sparse wall's edge is only known to about a sample spacing)
+    # bare points, without footprints, cover only a small part of the wall's image
+    grid = Grid.for_camera(cams[j], 1.0)
+    uv, _ = project(cams[j], env[len(crop):].astype(np.float32))
+    ok = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
+    _, cells_bare, _ = splat(grid, uv[ok], np.zeros(ok.sum()))
+    assert len(np.unique(cells_bare)) < 0.1 * ok.sum() * (0.012 * cams[j].fx / 0.45) ** 2
+
+
+def test_signed_label_propagation_keeps_a_node_with_only_negative_edges_alone():
+    a = np.array(
+        [
+            [0.0, 2.0, 1.5, -1.0],
+            [2.0, 0.0, 1.0, -0.5],
+            [1.5, 1.0, 0.0, -2.0],
+            [-1.0, -0.5, -2.0, 0.0],
+        ]
+    )
+    for seed in range(5):
+        labels = signed_label_propagation(a, seed=seed)
+        assert labels.tolist() == [0, 0, 0, 1]
+    # networkx-style propagation (always join the best neighbour label) would merge node 3
+    assert greedy_additive_contraction(a).tolist() == [0, 0, 0, 1]
+    assert positive_components(a).tolist() == [0, 0, 0, 1]
+
+
+def test_signed_label_propagation_terminates_and_improves_the_objective():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(40, 40))
+    a = (a + a.T) / 2
+    np.fill_diagonal(a, 0)
+    lpa = signed_label_propagation(a, seed=1)
+    assert partition_objective(a, lpa) > partition_objective(a, np.arange(40))
+    gaec = greedy_additive_contraction(a)
+    assert partition_objective(a, gaec) > partition_objective(a, np.arange(40))
+    # a span limit keeps far-apart nodes in different communities
+    pos = np.c_[np.arange(40.0), np.zeros((40, 2))]
+    limited = greedy_additive_contraction(a, pos, max_span=3.0)
+    for c in np.unique(limited):
+        x = pos[limited == c, 0]
+        assert x.max() - x.min() <= 3.0
+    assert np.array_equal(signed_label_propagation(a, seed=1), lpa)
+
+
+def test_signed_affinity_formula():
+    weight = np.array([[0.5, 1.0, 0.2], [1.0, 1.0, 1.0]])
+    label = np.array([[1, 1, 2], [3, 0, 3]])
+    a = signed_affinity(weight, label)
+    assert a[0, 1] == pytest.approx(0.5 * 1.0)  # view 2: node 1 has no label
+    assert a[0, 2] == pytest.approx(-0.5 * 0.2 + 1.0)
+    assert a[1, 2] == pytest.approx(-0.2)
+    assert np.allclose(a, a.T) and np.all(np.diag(a) == 0)
+
+
+def test_deterministic_for_a_seed():
+    centers, radii = [(0, 0, 0), (2 * RADIUS, 0, 0), (0, 0.15, 0)], [RADIUS] * 3
+    crop, env, cams, masks = _scene(centers, radii)
+    for variant in ("full", "cropnerf+"):
+        a = count_instances(crop, env, cams, masks, CountingConfig(variant=variant, seed=4))
+        b = count_instances(crop, env, cams, masks, CountingConfig(variant=variant, seed=4))
+        assert a.count == b.count == 3
+        assert np.array_equal(a.labels, b.labels)
+
+
+def test_scale_invariance_of_parameters():
+    # the same scene ten times larger counts the same once the normalisation scale says so
+    crop, env, cams, masks = _scene([(0, 0, 0), (2 * RADIUS, 0, 0)], [RADIUS, RADIUS])
+    big = [Camera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, np.diag([1, 1, 1, 1]) @ _scaled_pose(c, 10.0)) for c in cams]
+    small = count_instances(crop, env, cams, masks, CountingConfig(variant="full"), normalisation_scale=1.0)
+    large = count_instances(10 * crop, 10 * env, big, masks, CountingConfig(variant="full"), normalisation_scale=0.1)
+    assert small.count == large.count == 2
+    assert large.instances[0].diameter == pytest.approx(10 * small.instances[0].diameter, rel=1e-3)
+
+
+def _scaled_pose(camera: Camera, factor: float) -> np.ndarray:
+    c2w = camera.camera_to_world.copy()
+    c2w[:3, 3] *= factor
+    return c2w
+
+
+def test_masks_are_loaded_lazily_one_view_at_a_time():
+    crop, env, cams, masks = _scene([(0, 0, 0)], [RADIUS], n_views=8)
+    live, peak, calls = [0], [0], [0]
+
+    class Tracked(np.ndarray):
+        def __del__(self):
+            live[0] -= 1
+
+    def loader(m):
+        def load():
+            calls[0] += 1
+            live[0] += 1
+            peak[0] = max(peak[0], live[0])
+            return m.view(Tracked)
+        return load
+
+    res = count_instances(crop, env, cams, [loader(m) for m in masks], CountingConfig(variant="full"))
+    assert res.count == 1 and calls[0] == len(masks)
+    assert peak[0] <= 3  # the current view and the one being prefetched
+
+
+def test_bad_inputs():
+    crop, env, cams, masks = _scene([(0, 0, 0)], [RADIUS], n_views=4)
+    bad = crop.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(CountingError, match="NaN"):
+        count_instances(bad, env, cams, masks)
+    with pytest.raises(CountingError, match="NaN"):
+        count_instances(crop, np.vstack([env, [np.inf, 0, 0]]), cams, masks)
+    with pytest.raises(CountingError, match="must match the image size"):
+        count_instances(crop, env, cams, [m[:-1] for m in masks])
+    with pytest.raises(CountingError, match="projects into none"):
+        count_instances(crop + 100.0, env + 100.0, cams, masks)
+    with pytest.raises(CountingError, match="one mask per camera"):
+        count_instances(crop, env, cams, masks[:2])
+    with pytest.warns(UserWarning, match="empty"):
+        res = count_instances(np.zeros((0, 3)), env, cams, masks)
+    assert res.count == 0 and res.instances == ()
+    scattered = np.random.default_rng(0).uniform(-1, 1, (50, 3))
+    with pytest.warns(UserWarning, match="outlier"):
+        res = count_instances(scattered, env, cams, masks)
+    assert res.count == 0 and np.all(res.labels == -1)
+    with pytest.raises(ValueError, match="unknown variant"):
+        CountingConfig(variant="nope")

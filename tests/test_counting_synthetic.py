@@ -1,0 +1,60 @@
+"""Counting on small generated scenes with noisy masks: ablation ordering and stability in the subcluster size."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cropnerf_ns.counting import CountingConfig, count_instances
+from cropnerf_ns.data import load_scene
+from cropnerf_ns.data.normalisation import normalisation_scale
+from cropnerf_ns.synthetic import SceneConfig, generate_scene, read_points
+
+SCENES = {
+    "cotton": SceneConfig(crop="cotton", num_instances=14, num_views=36, width=192, height=144, seed=5,
+                          mask_noise="moderate"),
+    "apple": SceneConfig(crop="apple", num_instances=14, num_views=36, width=192, height=144, seed=6,
+                         mask_noise="moderate"),
+}
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    loaded = {}
+    for name, config in SCENES.items():
+        root = tmp_path_factory.mktemp(name)
+        truth = generate_scene(root / "scene", config)
+        scene = load_scene(root / "scene")
+        crop, _ = read_points(root / "scene" / "ground_truth" / "crop_points.ply")
+        env, _ = read_points(root / "scene" / "ground_truth" / "scene_points.ply")
+        views = scene.masked_views
+        scale = normalisation_scale(np.stack([v.camera.camera_to_world for v in scene.views]), scene.metadata)
+        masks = [v.load_mask() for v in views]
+        loaded[name] = (truth.count, crop, env, [v.camera for v in views], masks, scale)
+    return loaded
+
+
+def _count(scene, **options) -> int:
+    _, crop, env, cameras, masks, scale = scene
+    return count_instances(crop, env, cameras, masks, CountingConfig(**options), scale).count
+
+
+def test_full_method_beats_the_baseline_and_cropnerf_plus_beats_both(scenes):
+    errors = {v: 0 for v in ("baseline", "full", "cropnerf+")}
+    for scene in scenes.values():
+        truth = scene[0]
+        for variant in errors:
+            errors[variant] += abs(_count(scene, variant=variant) - truth) / truth
+    assert errors["full"] < errors["baseline"]
+    assert errors["cropnerf+"] <= errors["full"]
+    assert errors["cropnerf+"] / len(scenes) < 0.1
+
+
+def test_counts_are_stable_in_the_subcluster_size_that_replaces_k(scenes):
+    # cropnerf+ sizes subclusters from the estimated instance diameter instead of a fixed K; its count must
+    # not depend on that choice. (The paper method's count drifts with K on these small renders, e.g. cotton
+    # 14 / 15 / 14 / 17 / 20 for K = 6 / 8 / 10 / 12 / 15; see benchmarks/counting_accuracy.py --sensitivity.)
+    for scene in scenes.values():
+        counts = [_count(scene, subcluster_size=size) for size in (0.35, 0.5, 0.7)]
+        assert max(counts) - min(counts) <= 1, counts
+        assert all(abs(c - scene[0]) <= 1 for c in counts), counts

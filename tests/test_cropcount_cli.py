@@ -1,0 +1,196 @@
+"""ns-cropcount (points mode): outputs, atomic writes and one clear error per bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+from PIL import Image
+
+from counting_scenes import render_mask, ring_cameras, sphere_points
+from cropnerf_ns.cli._output import atomic_path
+from cropnerf_ns.cli.cropcount import CropCountArgs, main
+from cropnerf_ns.counting import CountingConfig
+
+CENTERS = [(0.0, 0.0, 0.0), (0.06, 0.0, 0.0), (0.0, 0.2, 0.05)]
+RADII = [0.03, 0.03, 0.03]
+
+
+def _write_ply(path: Path, points: np.ndarray) -> Path:
+    if len(points) == 0:  # open3d refuses to write an empty cloud
+        path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                        "property float z\nend_header\n")
+        return path
+    cloud = o3d.t.geometry.PointCloud()
+    cloud.point.positions = o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))
+    o3d.t.io.write_point_cloud(str(path), cloud)
+    return path
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("scene")
+    (root / "images").mkdir()
+    (root / "instances").mkdir()
+    cams = ring_cameras(12, 0.6, 0.15, width=160, height_px=120)
+    frames = []
+    for j, cam in enumerate(cams):
+        name = f"frame_{j:03d}.png"
+        Image.fromarray(np.zeros((120, 160, 3), np.uint8)).save(root / "images" / name)
+        Image.fromarray(render_mask(cam, CENTERS, RADII)[0].astype(np.uint8)).save(root / "instances" / name)
+        frames.append({"file_path": f"images/{name}", "transform_matrix": cam.camera_to_world.tolist()})
+    c = cams[0]
+    meta = {"camera_model": "PINHOLE", "fl_x": c.fx, "fl_y": c.fy, "cx": c.cx, "cy": c.cy, "w": 160, "h": 120,
+            "frames": frames}
+    (root / "transforms.json").write_text(json.dumps(meta))
+    rng = np.random.default_rng(0)
+    crop = np.concatenate([sphere_points(cc, r, 0.003, rng) for cc, r in zip(CENTERS, RADII)])
+    _write_ply(root / "crop.ply", crop)
+    _write_ply(root / "env.ply", crop)
+    return root
+
+
+def _args(scene: Path, out: Path, crop: str = "crop.ply", env: str = "env.ply", data: Path | None = None):
+    return CropCountArgs(data=data or scene, crop_cloud=scene / crop if isinstance(crop, str) else crop,
+                         env_cloud=scene / env, output_dir=out, counting=CountingConfig())
+
+
+def test_outputs(scene, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(_args(scene, out)) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1] == "Count: 3"
+    result = json.loads((out / "count.json").read_text())
+    assert result["count"] == 3 and len(result["instances"]) == 3
+    inst = result["instances"][0]
+    assert set(inst) >= {"id", "centroid", "num_points", "bbox_min", "bbox_max", "diameter"}
+    centroids = np.array([i["centroid"] for i in result["instances"]])
+    nearest = np.linalg.norm(centroids[:, None] - np.array(CENTERS)[None], axis=2)
+    assert sorted(nearest.argmin(axis=1).tolist()) == [0, 1, 2] and nearest.min(axis=1).max() < 0.006
+    for i in result["instances"]:
+        assert i["diameter"] == pytest.approx(0.06, rel=0.15)
+        assert np.all(np.array(i["bbox_min"]) <= i["centroid"]) and np.all(np.array(i["bbox_max"]) >= i["centroid"])
+    assert result["parameters"]["variant"] == "cropnerf+" and result["parameters"]["normalisation_scale"] > 0
+    cloud = o3d.t.io.read_point_cloud(str(out / "instances.ply"))
+    ids = cloud.point.instance.numpy().reshape(-1)
+    assert len(ids) == sum(i["num_points"] for i in result["instances"]) + np.count_nonzero(ids == -1)
+    assert sorted(np.unique(ids[ids >= 0]).tolist()) == [0, 1, 2]
+    colours = cloud.point.colors.numpy()
+    assert len(np.unique(colours[ids >= 0].round(3), axis=0)) == 3
+    rows = list(csv.DictReader((out / "instances.csv").open()))
+    assert [int(r["id"]) for r in rows] == [0, 1, 2]
+    assert float(rows[0]["diameter"]) == pytest.approx(result["instances"][0]["diameter"], rel=1e-4)
+    assert sorted(p.name for p in out.iterdir()) == ["count.json", "instances.csv", "instances.ply"]
+
+
+def test_variant_and_seed_options(scene, tmp_path):
+    args = CropCountArgs(data=scene, crop_cloud=scene / "crop.ply", env_cloud=scene / "env.ply",
+                         output_dir=tmp_path, counting=CountingConfig(variant="full", num_subclusters=6, seed=3))
+    assert main(args) == 0
+    params = json.loads((tmp_path / "count.json").read_text())["parameters"]
+    assert (params["variant"], params["num_subclusters"], params["seed"]) == ("full", 6, 3)
+
+
+def test_atomic_path_keeps_the_old_file_on_failure(tmp_path):
+    target = tmp_path / "count.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("crash while writing")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["count.json"]
+
+
+def test_a_failed_count_leaves_previous_outputs_untouched(scene, tmp_path):
+    out = tmp_path / "out"
+    assert main(_args(scene, out)) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    far = _write_ply(tmp_path / "far.ply", np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points) + 50)
+    assert main(_args(scene, out, crop=far)) == 1
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def _error_line(capsys) -> str:
+    captured = capsys.readouterr()
+    text = (captured.out + captured.err).strip()
+    assert "Traceback" not in text
+    lines = text.splitlines()
+    assert len(lines) == 1, text
+    assert lines[0].startswith("error: ")
+    return lines[0]
+
+
+def test_missing_and_unreadable_ply(scene, tmp_path, capsys):
+    assert main(_args(scene, tmp_path, crop=tmp_path / "missing.ply")) == 1
+    line = _error_line(capsys)
+    assert "missing.ply" in line and "not found" in line
+    junk = tmp_path / "junk.ply"
+    junk.write_bytes(b"\x00\x01 not a point cloud")
+    assert main(_args(scene, tmp_path, crop=junk)) == 1
+    line = _error_line(capsys)
+    assert "junk.ply" in line and "not a PLY" in line
+    broken = tmp_path / "broken.ply"
+    broken.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n2\n3\n")
+    assert main(_args(scene, tmp_path, crop=broken)) == 1
+    assert "broken.ply" in _error_line(capsys)
+    assert not (tmp_path / "count.json").exists()
+
+
+def test_nan_points(scene, tmp_path, capsys):
+    pts = np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points)
+    pts[3] = np.nan
+    bad = _write_ply(tmp_path / "nan.ply", pts)
+    assert main(_args(scene, tmp_path / "out", crop=bad)) == 1
+    line = _error_line(capsys)
+    assert "nan.ply" in line and "NaN" in line
+
+
+def test_cloud_in_no_view(scene, tmp_path, capsys):
+    far = _write_ply(tmp_path / "far.ply", np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points) + 50)
+    assert main(_args(scene, tmp_path / "out", crop=far)) == 1
+    line = _error_line(capsys)
+    assert "far.ply" in line and "projects into none" in line
+
+
+def test_mask_of_the_wrong_size(scene, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "scene"
+    shutil.copytree(scene, copy)
+    Image.fromarray(np.zeros((60, 80), np.uint8)).save(copy / "instances" / "frame_004.png")
+    assert main(_args(copy, tmp_path / "out", data=copy)) == 1
+    line = _error_line(capsys)
+    assert "frame_004.png" in line and "must match the image size" in line
+
+
+def test_empty_and_all_noise_clouds_count_zero(scene, tmp_path, capsys):
+    empty = _write_ply(tmp_path / "empty.ply", np.zeros((0, 3)))
+    assert main(_args(scene, tmp_path / "a", crop=empty)) == 0
+    out = capsys.readouterr().out
+    assert "warning:" in out and "empty" in out and out.strip().splitlines()[-1] == "Count: 0"
+    assert json.loads((tmp_path / "a" / "count.json").read_text())["count"] == 0
+    noise = _write_ply(tmp_path / "noise.ply", np.random.default_rng(0).uniform(-0.3, 0.3, (40, 3)))
+    assert main(_args(scene, tmp_path / "b", crop=noise)) == 0
+    out = capsys.readouterr().out
+    assert "warning:" in out and "outlier" in out
+    assert json.loads((tmp_path / "b" / "count.json").read_text())["count"] == 0
+
+
+def test_console_script_exit_code_and_final_line(scene, tmp_path):
+    cmd = [sys.executable, "-m", "cropnerf_ns.cli.cropcount", "--data", str(scene), "--crop-cloud",
+           str(scene / "crop.ply"), "--env-cloud", str(scene / "env.ply"), "--output-dir", str(tmp_path),
+           "--seed", "1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "Count: 3"
+    bad = subprocess.run(cmd[:4] + [str(tmp_path / "none.ply")] + cmd[5:], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode != 0 and "Traceback" not in bad.stdout + bad.stderr
+    assert "none.ply" in bad.stdout
