@@ -50,11 +50,14 @@ def test_full_method_beats_the_baseline_and_cropnerf_plus_beats_both(scenes):
     assert errors["cropnerf+"] / len(scenes) < 0.1
 
 
-def test_counts_are_stable_in_the_subcluster_size_that_replaces_k(scenes):
-    # cropnerf+ sizes subclusters from the estimated instance diameter instead of a fixed K; its count must
-    # not depend on that choice. (The paper method's count drifts with K on these small renders, e.g. cotton
-    # 14 / 15 / 14 / 17 / 20 for K = 6 / 8 / 10 / 12 / 15; see benchmarks/counting_accuracy.py --sensitivity.)
-    for scene in scenes.values():
-        counts = [_count(scene, subcluster_size=size) for size in (0.35, 0.5, 0.7)]
-        assert max(counts) - min(counts) <= 1, counts
-        assert all(abs(c - scene[0]) <= 1 for c in counts), counts
+@pytest.mark.parametrize("name", list(SCENES))
+def test_counts_are_stable_for_k_from_6_to_15_subclusters_per_instance(scenes, name):
+    # cropnerf+ sizes subclusters from the estimated instance diameter d instead of a fixed K per supercluster:
+    # a subcluster side of s * d cuts a crop's surface (area ~ pi d^2) into about K = pi / s^2 pieces, so
+    # K = 6..15 subclusters per instance is s = 0.72..0.46. Its count must not depend on that choice. (The
+    # paper method's count drifts with its K on these small renders, e.g. cotton 14 / 15 / 14 / 17 / 20 for
+    # K = 6 / 8 / 10 / 12 / 15; see benchmarks/counting_accuracy.py --sensitivity.)
+    scene = scenes[name]
+    counts = [_count(scene, subcluster_size=float(np.sqrt(np.pi / k))) for k in (6, 10, 15)]
+    assert max(counts) - min(counts) <= 1, counts
+    assert all(abs(c - scene[0]) <= 1 for c in counts), counts

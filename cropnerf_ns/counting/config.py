@@ -44,7 +44,8 @@ class CountingConfig:
     num_subclusters: int = 10
     """K: k-means subclusters per supercluster for the paper variants (paper: 10)."""
     subcluster_size: float = 0.5
-    """cropnerf+: subcluster side as a fraction of the estimated instance diameter (replaces K)."""
+    """cropnerf+: subcluster side as a fraction of the estimated instance diameter (replaces K: a side of s
+    diameters cuts a crop's surface into about pi / s^2 subclusters, so 0.5 is about 13 per instance)."""
     raster_cell: float = 1.5
     """Raster cell side in crop point spacings at the view's median crop depth (at least 1 pixel and 1/640 of
     the image width)."""
