@@ -28,7 +28,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from cropnerf_ns.cli._output import atomic_path, write_json_atomic, write_text_atomic
-from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, count_instances
+from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, check_points, count_instances
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
 
@@ -72,12 +72,10 @@ def read_cloud(path: Path, what: str) -> np.ndarray:
     points = cloud.point.positions.numpy().astype(np.float64).reshape(-1, 3) if "positions" in cloud.point else None
     if points is None or len(points) != declared:
         raise InputError(f"{path}: {what} cannot be read (truncated or corrupt PLY); re-export it")
-    bad = ~np.isfinite(points).all(axis=1)
-    if bad.any():
-        raise InputError(
-            f"{path}: {what} has {int(bad.sum())} points with NaN or infinite coordinates; remove them and retry"
-        )
-    return points
+    try:
+        return check_points(points, what)
+    except CountingError as err:
+        raise InputError(f"{path}: {err}") from None
 
 
 def _ply_vertices(path: Path) -> int | None:

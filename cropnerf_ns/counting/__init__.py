@@ -9,6 +9,7 @@ from cropnerf_ns.counting.pipeline import (
     CountingResult,
     InstanceStats,
     MaskSource,
+    check_points,
     count_instances,
 )
 
@@ -21,5 +22,6 @@ __all__ = [
     "InstanceStats",
     "MaskSource",
     "Variant",
+    "check_points",
     "count_instances",
 ]

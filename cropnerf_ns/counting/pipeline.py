@@ -142,8 +142,8 @@ def count_instances(
     (:func:`cropnerf_ns.data.normalisation.normalisation_scale`; 1 for clouds
     already normalised), applied to ``config.dbscan_eps``.
     """
-    crop = _check_points(crop_points, "crop cloud")
-    env = _check_points(env_points, "environment cloud")
+    crop = check_points(crop_points, "crop cloud")
+    env = check_points(env_points, "environment cloud")
     if len(cameras) != len(masks):
         raise CountingError(f"got {len(cameras)} cameras but {len(masks)} masks; give one mask per camera")
     if not len(cameras):
@@ -240,7 +240,8 @@ def count_instances(
     )
 
 
-def _check_points(points: np.ndarray, name: str) -> np.ndarray:
+def check_points(points: np.ndarray, name: str) -> np.ndarray:
+    """``points`` as a float64 (N, 3) array; :class:`CountingError` naming ``name`` if not finite 3D points."""
     arr = np.asarray(points, dtype=np.float64)
     if arr.size == 0:
         return arr.reshape(0, 3)
