@@ -99,7 +99,7 @@ def main(args: Benchmark) -> None:
             generate_scene(scene, SceneConfig(num_views=30, width=320, height=240, seed=0))
         built = trainers(scene, args.preset, Path(tmp) / "outputs")
         steps = {name: args.warmup for name in built}
-        for name, trainer in built.items():
+        for trainer in built.values():
             time_block(trainer, 0, args.warmup)
         times: dict[str, list[float]] = {name: [] for name in built}
         for _ in range(args.blocks):
