@@ -2,9 +2,9 @@
 
 The package reads as the pipeline: ``data`` (scene convention, cameras,
 nerfstudio dataparser), ``model`` (Nerfacto plus a semantic crop field),
-``export`` (point clouds from the trained fields), ``counting`` (instances from
-any point cloud, no nerfstudio needed) and ``cli`` (the commands). ``synthetic``
-generates scenes with a known count for the demo, tests and benchmarks.
+``counting`` (instances from any point cloud, no nerfstudio needed) and ``cli``
+(the commands). ``synthetic`` generates scenes with a known count for the demo,
+tests and benchmarks.
 
 Importing this package stays light: nothing here imports torch or nerfstudio.
 """
