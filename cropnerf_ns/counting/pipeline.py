@@ -487,7 +487,7 @@ def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.
 
 MIN_OWNERSHIP = 0.5
 """cropnerf+: an instance covers at least this share of the crop seen under its mask region, in some view."""
-MIN_SEEN_AREA = 0.15
+MIN_SEEN_AREA = 0.2
 """cropnerf+: ... and shows, in its best view, at least this fraction of an instance's area on a mask."""
 
 
