@@ -13,6 +13,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 from PIL import Image
+from scipy.spatial import ConvexHull
 
 from cropnerf_ns.data import load_scene, read_instance_mask
 from cropnerf_ns.data.cameras import Camera
@@ -20,6 +21,7 @@ from cropnerf_ns.synthetic import SceneConfig, generate_scene, read_ground_truth
 from cropnerf_ns.synthetic.paths import capture_path, look_at_point
 from cropnerf_ns.synthetic.plant import build_plant
 from cropnerf_ns.synthetic.render import SceneMesh
+from cropnerf_ns.synthetic.shapes import SHAPES, crop_mesh
 
 TINY = SceneConfig(num_views=6, width=160, height=120, seed=5)
 """A scene small enough to generate several times in one test (about a second)."""
@@ -253,3 +255,82 @@ def test_cli_writes_a_scene_and_prints_a_summary(tmp_path: Path) -> None:
     again = subprocess.run([sys.executable, "-m", "cropnerf_ns.cli.synth", *args], capture_output=True, text=True,
                            timeout=120)
     assert again.returncode == 1 and "not empty" in again.stdout and "Traceback" not in again.stderr
+
+
+def _shape_figures(shape: str, seed: int) -> dict[str, float]:
+    """Solidity (volume / convex-hull volume), volume / bounding-sphere volume, aspect (height / width), grooves.
+
+    ``groove`` is the smallest over the largest horizontal radius over 36 azimuth
+    sectors; ``lobes`` counts the sectors' runs above the middle of that range.
+    """
+    mesh = crop_mesh(shape, 0.05, np.random.default_rng(seed))
+    volume, centroid = mesh.volume_and_centroid()
+    v = mesh.vertices
+    extent = np.ptp(v, axis=0)
+    sector = ((np.arctan2(v[:, 1], v[:, 0]) + np.pi) / (2.0 * np.pi) * 36).astype(int) % 36
+    profile = np.array([np.linalg.norm(v[sector == k, :2], axis=1).max() for k in range(36)])
+    above = profile > 0.5 * (profile.min() + profile.max())
+    return {
+        "diameter": 2.0 * (3.0 * volume / (4.0 * np.pi)) ** (1.0 / 3.0),
+        "offset": float(np.linalg.norm(centroid)),
+        "solidity": volume / ConvexHull(v).volume,
+        "ball": volume / (4.0 / 3.0 * np.pi * np.linalg.norm(v, axis=1).max() ** 3),
+        "aspect": extent[2] / extent[:2].max(),
+        "groove": profile.min() / profile.max(),
+        "lobes": int(np.sum(above & ~np.roll(above, 1))),
+    }
+
+
+@pytest.mark.parametrize(
+    "shape, solidity, ball, aspect",
+    [
+        ("sphere", (0.97, 1.0), (0.8, 1.0), (0.95, 1.06)),
+        ("lobed", (0.7, 0.9), (0.28, 0.45), (0.6, 0.85)),
+        ("pear", (0.97, 1.0), (0.1, 0.35), (1.25, 1.6)),
+        ("oblate", (0.97, 1.0), (0.55, 0.95), (0.7, 0.92)),
+    ],
+)
+def test_crop_shapes_have_their_form(shape: str, solidity, ball, aspect) -> None:
+    figures = [_shape_figures(shape, seed) for seed in range(12)]
+    for f in figures:
+        assert f["diameter"] == pytest.approx(0.05, rel=1e-9) and f["offset"] < 1e-9, "equivalent diameter, centred"
+        assert solidity[0] <= f["solidity"] <= solidity[1], f
+        assert ball[0] <= f["ball"] <= ball[1], f
+        assert aspect[0] - 0.01 <= f["aspect"] <= aspect[1] + 0.01, f
+    spread = np.ptp([f["aspect"] for f in figures])
+    assert spread > (0.15 if shape in ("pear", "oblate") else 0.0), "aspects vary from crop to crop"
+
+
+def test_lobed_bolls_have_three_to_five_locks_with_grooves() -> None:
+    figures = [_shape_figures("lobed", seed) for seed in range(30)]
+    assert {f["lobes"] for f in figures} == {3, 4, 5}
+    assert max(f["groove"] for f in figures) < 0.65, "deep grooves between the locks"
+    assert min(_shape_figures(s, 0)["groove"] for s in ("sphere", "pear", "oblate")) > 0.9
+    with pytest.raises(ValueError, match="unknown shape"):
+        crop_mesh("cube", 0.05, np.random.default_rng(0))
+    assert set(SHAPES) == {"sphere", "lobed", "pear", "oblate"}
+
+
+@pytest.mark.parametrize("crop, shape, resolved", [("pear", "auto", "pear"), ("apple", "lobed", "lobed")])
+def test_crop_shape_option_reaches_the_ground_truth(tmp_path: Path, crop: str, shape: str, resolved: str) -> None:
+    config = replace(TINY, crop=crop, crop_shape=shape, num_views=4, num_instances=12, leaf_density=0.3)
+    assert config.shape == resolved
+    truth = generate_scene(tmp_path / "shape", config)
+    assert truth.config["crop_shape"] == shape
+    plant = build_plant(config, np.random.default_rng([config.seed, 1]))
+    points, ids = read_points(tmp_path / "shape" / "ground_truth" / "crop_points.ply")
+    aspects = []
+    for inst in truth.instances:
+        crop_of = min(plant.crops, key=lambda c: np.linalg.norm(c.center - inst.center))
+        volume, centroid = crop_of.mesh.volume_and_centroid()
+        np.testing.assert_allclose(inst.center, centroid, atol=2e-6)
+        assert inst.diameter == pytest.approx(2.0 * (3.0 * volume / (4.0 * np.pi)) ** (1.0 / 3.0), abs=2e-6)
+        own = points[ids == inst.id] - centroid
+        reach = np.linalg.norm(crop_of.mesh.vertices - centroid, axis=1).max()
+        assert np.linalg.norm(own, axis=1).max() <= reach + 1e-6, "each instance's points lie on its own crop"
+        extents = np.sqrt(np.linalg.eigvalsh(np.cov(own.T)))
+        aspects.append(extents[2] / extents[1])
+    if resolved == "pear":
+        assert 1.15 < np.mean(aspects) < 1.7
+    else:
+        assert 0.075 * 0.8 <= truth.diameters.min() and truth.diameters.max() <= 0.075 * 1.2

@@ -44,7 +44,7 @@ def main(args: SynthArgs) -> None:
     seconds = time.perf_counter() - start
     CONSOLE.print(
         f"{args.output_dir}: {args.scene.num_views} views {args.scene.width}x{args.scene.height}, "
-        f"{truth.count} {args.scene.crop} instances visible ({truth.placed} placed, "
+        f"{truth.count} {args.scene.crop} instances visible ({args.scene.shape} shape, {truth.placed} placed, "
         f"{truth.config['num_instances']} asked), "
         f"masks {args.scene.mask_noise}, {seconds:.1f} s",
         highlight=False,

@@ -5,7 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from cropnerf_ns.synthetic.shapes import NATURAL_SHAPE
+
 CropKind = Literal["cotton", "apple", "pear", "generic"]
+CropShape = Literal["auto", "sphere", "lobed", "pear", "oblate"]
 PlantKind = Literal["plant", "tree"]
 CameraPath = Literal["capture", "ring", "hemisphere"]
 CameraModel = Literal["PINHOLE", "OPENCV"]
@@ -25,12 +28,16 @@ class SceneConfig:
     """
 
     crop: CropKind = "cotton"
-    """Crop kind: cotton (white lobed bolls, 3-6 cm), apple (red/green, 6-9 cm), pear (yellow-green, 6-10 cm),
-    generic (orange spheres, 4-7 cm)."""
+    """Crop kind (colour and size): cotton (white bolls, 3-6 cm), apple (red/green, 6-9 cm), pear (yellow-green,
+    6-10 cm), generic (orange, 4-7 cm)."""
     plant: PlantKind = "plant"
     """plant: a single bush of about 0.7-0.9 m; tree: a fruit tree of about 2.2-2.8 m."""
     num_instances: int | None = None
     """Crops placed on the plant (default 20 for a plant, 120 for a tree); crops no camera sees are removed."""
+    crop_shape: CropShape = "auto"
+    """Shape of the crops: auto (the crop kind's own: cotton lobed, apple oblate, pear pear, generic sphere),
+    sphere (lumpy ball), lobed (open cotton boll of 3-5 lint locks with grooves between them), pear (pyriform,
+    height 1.25-1.6 times the width), oblate (flattened, height 0.7-0.92 of the width, dimpled at both ends)."""
     crop_diameter: float | None = None
     """Mean equivalent-sphere diameter of the crops in metres (default: the crop kind's); sizes vary by +-20%."""
     max_cluster_size: int = 3
@@ -79,6 +86,11 @@ class SceneConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"SceneConfig: {message}")
+
+    @property
+    def shape(self) -> str:
+        """The crop shape with ``auto`` resolved to the crop kind's own."""
+        return NATURAL_SHAPE[self.crop] if self.crop_shape == "auto" else self.crop_shape
 
     @property
     def instances_to_place(self) -> int:

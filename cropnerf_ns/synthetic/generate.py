@@ -6,7 +6,7 @@ plant stem at the origin)::
     transforms.json                 cameras (PINHOLE or OPENCV), one frame per image
     images/frame_00001.png ...      8-bit RGB renders
     instances/frame_00001.png ...   instance masks given to the method (noisy unless mask_noise = clean)
-    ground_truth.json               count, instances (id, center, diameter, cluster), config
+    ground_truth.json               count, instances (id, center, diameter, cluster), crop shape, config
     ground_truth/instances/*.png    exact masks labelled with the global instance id
     ground_truth/crop_points.ply    surface points of the counted crops, int ``instance`` per point
     ground_truth/scene_points.ply   surface points of plant, crops and the ground disk under them
@@ -121,6 +121,7 @@ def _write_scene(root: Path, config: SceneConfig, progress: Progress | None) -> 
         "frame": SCENE_FRAME,
         "center": "volume centroid of the crop mesh, metres",
         "diameter": "equivalent-sphere diameter (sphere of the same volume), metres",
+        "shape": config.shape,
         "views": "views whose exact mask shows at least min_visible_pixels of the instance",
         "instances": [asdict(i) for i in truth.instances],
         "placed": truth.placed,

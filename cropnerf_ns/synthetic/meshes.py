@@ -1,4 +1,4 @@
-"""Triangle-mesh primitives of the procedural plant: tubes, crops, leaves (numpy only, metres)."""
+"""Triangle-mesh primitives of the procedural plant: a UV sphere, tubes, leaves, rotations (numpy only, metres)."""
 
 from __future__ import annotations
 
@@ -76,38 +76,6 @@ def uv_sphere(rings: int, segments: int) -> tuple[np.ndarray, np.ndarray]:
             c, d = a + segments, b + segments
             tris += [[a, c, d], [a, d, b]]
     return vertices, np.array(tris, dtype=np.int64)
-
-
-def crop_mesh(kind: str, diameter: float, rng: np.random.Generator) -> Mesh:
-    """A closed crop mesh centred at its volume centroid, z up, scaled to the equivalent-sphere ``diameter``.
-
-    cotton: 4-5 fluffy lobes (locks) around z; apple: slightly flat with a
-    dimple at the stalk; pear: a round body below a narrowing neck; generic: a
-    lumpy sphere.
-    """
-    unit, tris = uv_sphere(18, 32)
-    x, y, z = unit.T
-    azimuth = np.arctan2(y, x) + rng.uniform(0.0, 2.0 * np.pi)
-    bumps = np.cos(3.0 * azimuth + 5.0 * z + rng.uniform(0, 6.3)) * np.cos(4.0 * z + rng.uniform(0, 6.3))
-    if kind == "cotton":
-        lobes = int(rng.integers(4, 6))
-        lobe = np.abs(np.cos(0.5 * lobes * azimuth)) ** 0.5
-        fluff = np.cos(9.0 * azimuth + 7.0 * z + rng.uniform(0, 6.3)) * np.cos(11.0 * z + rng.uniform(0, 6.3))
-        radius = 0.68 + 0.32 * lobe * (0.6 + 0.4 * np.sqrt(1.0 - z**2)) + 0.05 * bumps + 0.03 * fluff
-        vertices = unit * radius[:, None] * [1.0, 1.0, 0.9]
-    elif kind == "apple":
-        dimple = 0.22 * np.exp(-((1.0 - z) ** 2) / 0.02) + 0.1 * np.exp(-((1.0 + z) ** 2) / 0.03)
-        vertices = unit * (1.0 - dimple + 0.015 * bumps)[:, None] * [1.0, 1.0, 0.88]
-    elif kind == "pear":
-        up = np.clip(z, 0.0, 1.0)
-        waist = 1.0 - 0.55 * up**1.4
-        vertices = np.stack([x * waist, y * waist, z * (1.0 + 0.6 * up)], axis=1) * (1.0 + 0.015 * bumps[:, None])
-    else:
-        vertices = unit * (1.0 + 0.05 * bumps)[:, None]
-    mesh = Mesh.from_triangles(vertices, tris)
-    volume, centroid = mesh.volume_and_centroid()
-    scale = 0.5 * diameter / (3.0 * volume / (4.0 * np.pi)) ** (1.0 / 3.0)
-    return Mesh.from_triangles((vertices - centroid) * scale, tris)
 
 
 def tube(points: np.ndarray, radii: np.ndarray, sides: int = 8) -> Mesh:

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cropnerf_ns.synthetic.config import SceneConfig
-from cropnerf_ns.synthetic.meshes import CROP_DIAMETERS, Mesh, crop_mesh, leaf_mesh, random_rotation, rotation_to, tube
+from cropnerf_ns.synthetic.meshes import CROP_DIAMETERS, Mesh, leaf_mesh, random_rotation, rotation_to, tube
+from cropnerf_ns.synthetic.shapes import crop_mesh
 
 MATERIALS = ("soil", "bark", "leaf", "crop")
 """Surface materials; a part's ``material`` indexes this tuple."""
@@ -194,52 +195,73 @@ def _cluster_sizes(total: int, config: SceneConfig, rng) -> list[int]:
 
 
 def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch], rng) -> list[Crop]:
-    """Place the crops cluster by cluster: a first crop beside a fruiting branch, the others touching it."""
+    """Place the crops cluster by cluster: a first crop beside a fruiting branch, the others touching it.
+
+    Crops of any shape are kept apart by their extents along the line between
+    centres (the support function of each oriented mesh), which leaves a plane
+    between two crops whenever that separation is positive: crops of one
+    cluster touch (within -4% to +3% of their summed equivalent radii), crops of
+    different clusters keep 30% of their summed equivalent radii between them.
+    """
     low, high = CROP_DIAMETERS[config.crop]
     mean = config.crop_diameter if config.crop_diameter is not None else 0.5 * (low + high)
     hanging = config.crop in ("apple", "pear")
     lengths = np.array([b.length for b in fruiting])
-    centers: list[np.ndarray] = []
-    radii: list[float] = []
-    labels: list[int] = []
+    placed: list[tuple[np.ndarray, np.ndarray, float, int]] = []  # centre, vertices about it, radius, cluster
     crops: list[Crop] = []
 
-    def fits(center: np.ndarray, radius: float, cluster: int) -> bool:
-        if center[2] < radius + 0.02 or _segment_distance(center[None], axes)[0] < 0.8 * radius:
+    def separation(i: int, center: np.ndarray, vertices: np.ndarray) -> float:
+        """Gap between placed crop ``i`` and the candidate along the line between their centres, metres."""
+        other, other_vertices, _, _ = placed[i]
+        d = center - other
+        distance = float(np.linalg.norm(d))
+        u = d / max(distance, 1e-12)
+        return distance - float((other_vertices @ u).max()) - float((-vertices @ u).max())
+
+    def fits(center: np.ndarray, vertices: np.ndarray, radius: float, cluster: int) -> bool:
+        if center[2] + vertices[:, 2].min() < 0.02:
             return False
-        if not centers:
-            return True
-        r = np.asarray(radii)
-        gap = np.linalg.norm(np.asarray(centers) - center, axis=1) - r - radius
-        allowed = np.where(np.asarray(labels) == cluster, -0.04, 0.3) * (r + radius)
-        return bool(np.all(gap >= allowed))
+        if _segment_distance(center[None], axes)[0] < 0.8 * radius:
+            return False
+        if _segment_distance(center + vertices[::29], axes).min() < -0.2 * radius:  # a branch through the crop
+            return False
+        bound = np.linalg.norm(vertices, axis=1).max()
+        for i, (other, other_vertices, other_radius, other_cluster) in enumerate(placed):
+            allowed = (-0.04 if other_cluster == cluster else 0.3) * (other_radius + radius)
+            if np.linalg.norm(other - center) - bound - np.linalg.norm(other_vertices, axis=1).max() >= allowed:
+                continue  # bounding spheres already far enough apart
+            if separation(i, center, vertices) < allowed:
+                return False
+        return True
 
     for cluster, size in enumerate(_cluster_sizes(config.instances_to_place, config, rng)):
         members: list[int] = []
-        for _ in range(400):
-            diameter = mean * rng.uniform(0.8, 1.2)
-            radius = 0.5 * diameter
+        for attempt in range(400):
+            if attempt % 20 == 0:  # a new crop every 20 tries, a new pose and place at every try
+                diameter = mean * rng.uniform(0.8, 1.2)
+                radius = 0.5 * diameter
+                template = crop_mesh(config.shape, diameter, rng)
+            rotation = random_rotation(rng, 0.5)
+            vertices = template.vertices @ rotation.T
             if not members:
                 branch = fruiting[rng.choice(len(fruiting), p=lengths / lengths.sum())]
                 p, tangent, rb = branch.at(rng.uniform(0.25, 1.0))
                 out = np.cross(tangent, rng.normal(size=3))
                 out = out / np.linalg.norm(out) + np.array([0.0, 0.0, -0.6 if hanging else 0.3])
                 out /= np.linalg.norm(out)
-                center = p + out * (radius + rb + 0.002)
+                center = p + out * (float((-vertices @ out).max()) + rb + 0.002)
             else:
                 anchor = members[int(rng.integers(len(members)))]
                 u = rng.normal(size=3) + np.array([0.0, 0.0, -0.3 if hanging else 0.0])
                 u /= np.linalg.norm(u)
-                gap = rng.uniform(-0.03, 0.03) * (radii[anchor] + radius)
-                center = centers[anchor] + u * (radii[anchor] + radius + gap)
-            if not fits(center, radius, cluster):
+                gap = rng.uniform(-0.03, 0.03) * (placed[anchor][2] + radius)
+                reach = float((placed[anchor][1] @ u).max()) + float((-vertices @ u).max())
+                center = placed[anchor][0] + u * (reach + gap)
+            if not fits(center, vertices, radius, cluster):
                 continue
-            mesh = crop_mesh(config.crop, diameter, rng)
-            mesh = mesh.transformed(random_rotation(rng, 0.5), center)
-            centers.append(center)
-            radii.append(radius)
-            labels.append(cluster)
-            members.append(len(centers) - 1)
+            mesh = template.transformed(rotation, center)
+            placed.append((center, vertices, radius, cluster))
+            members.append(len(placed) - 1)
             crops.append(Crop(mesh=mesh, center=center, diameter=diameter, cluster=cluster))
             if len(members) == size:
                 break
