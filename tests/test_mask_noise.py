@@ -6,49 +6,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
+from scipy.spatial import ConvexHull
 
 from cropnerf_ns.data import load_scene, read_instance_mask
-from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, MaskNoiseConfig, apply_mask_noise
+from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, MaskNoiseConfig, SceneConfig, apply_mask_noise, generate_scene
 from cropnerf_ns.synthetic.noise import pairwise_gaps
+from cropnerf_ns.synthetic.noise_stats import mask_statistics
 
 ORDER = ("clean", "mild", "moderate", "severe")
-MIN_PIXELS = 20
-"""Instances smaller than this in a view (slivers behind leaves) are left out of the miss rate."""
-
-
-def measure(exact_masks: list[np.ndarray], config: MaskNoiseConfig, seed: int = 0) -> dict[str, float]:
-    """Miss rate, merge rate of touching pairs and mean IoU of the instances kept alone, over all masks.
-
-    An exact instance of at least ``MIN_PIXELS`` is *missed* if most of its pixels
-    are background in the noisy mask; an instance is *matched* to the noisy label
-    covering most of its pixels.
-    A touching pair (gap <= 1 px) is *merged* if both match the same label.
-    Boundary IoU is taken over instances whose label matches no other instance.
-    """
-    missed = instances = merged = pairs = 0
-    ious = []
-    for index, exact in enumerate(exact_masks):
-        noisy = apply_mask_noise(exact, config, np.random.default_rng([seed, index]))
-        match = {}
-        for label in np.unique(exact[exact > 0]):
-            region = exact == label
-            values, counts = np.unique(noisy[region], return_counts=True)
-            best = values[np.argmax(counts)]
-            if best != 0:
-                match[label] = best
-            if region.sum() >= MIN_PIXELS:
-                instances += 1
-                missed += best == 0
-        for a, b in pairwise_gaps(exact, 1.0):
-            if a in match and b in match:
-                pairs += 1
-                merged += match[a] == match[b]
-        owners = list(match.values())
-        for label, best in match.items():
-            if owners.count(best) == 1:
-                a, b = exact == label, noisy == best
-                ious.append((a & b).sum() / (a | b).sum())
-    return {"miss": missed / instances, "merge": merged / max(pairs, 1), "iou": float(np.mean(ious)), "pairs": pairs}
+"""The graded presets, weakest first; ``oversplit`` (moderate plus cut regions) comes after them."""
 
 
 @pytest.fixture(scope="module")
@@ -60,11 +27,11 @@ def exact_masks(small_scene: Path) -> list[np.ndarray]:
 
 @pytest.fixture(scope="module")
 def measured(exact_masks: list[np.ndarray]) -> dict[str, dict[str, float]]:
-    return {name: measure(exact_masks, MASK_NOISE_PRESETS[name]) for name in ORDER}
+    return {name: mask_statistics(exact_masks, MASK_NOISE_PRESETS[name]) for name in MASK_NOISE_PRESETS}
 
 
 def test_presets_are_named_clean_to_severe() -> None:
-    assert tuple(MASK_NOISE_PRESETS) == ORDER
+    assert tuple(MASK_NOISE_PRESETS) == ORDER + ("oversplit",)
 
 
 def test_clean_returns_the_exact_mask(exact_masks: list[np.ndarray]) -> None:
@@ -93,11 +60,15 @@ def test_each_preset_does_what_it_says(measured, name: str, miss, merge, iou) ->
 
 
 def test_severity_grows_monotonically(measured: dict[str, dict[str, float]]) -> None:
-    assert measured["clean"] == {"miss": 0.0, "merge": 0.0, "iou": 1.0, "pairs": measured["clean"]["pairs"]}
+    clean = measured["clean"]
+    assert clean["miss"] == clean["merge"] == clean["split"] == clean["fragments"] == clean["strays"] == 0.0
+    assert clean["iou"] == 1.0 and clean["offset"] == 0.0
     for weaker, stronger in zip(ORDER, ORDER[1:]):
         assert measured[weaker]["miss"] < measured[stronger]["miss"]
         assert measured[weaker]["merge"] < measured[stronger]["merge"]
         assert measured[weaker]["iou"] > measured[stronger]["iou"]
+        assert measured[weaker]["offset"] < measured[stronger]["offset"]
+        assert measured[weaker]["strays"] <= measured[stronger]["strays"]
 
 
 def test_labels_are_permuted_per_view(exact_masks: list[np.ndarray]) -> None:
@@ -113,10 +84,11 @@ def test_labels_are_permuted_per_view(exact_masks: list[np.ndarray]) -> None:
     assert same == 0
 
 
-def test_seeded_and_input_untouched(exact_masks: list[np.ndarray]) -> None:
+@pytest.mark.parametrize("name", ["mild", "moderate", "severe", "oversplit"])
+def test_seeded_and_input_untouched(exact_masks: list[np.ndarray], name: str) -> None:
     mask = exact_masks[0]
     before = mask.copy()
-    config = MASK_NOISE_PRESETS["severe"]
+    config = MASK_NOISE_PRESETS[name]
     a = apply_mask_noise(mask, config, np.random.default_rng(1))
     b = apply_mask_noise(mask, config, np.random.default_rng(1))
     c = apply_mask_noise(mask, config, np.random.default_rng(2))
@@ -204,4 +176,146 @@ def test_bad_masks_and_configs_are_refused() -> None:
         apply_mask_noise(np.zeros((4, 4)), MaskNoiseConfig(), np.random.default_rng(0))
     with pytest.raises(ValueError, match="merge_rate"):
         MaskNoiseConfig(merge_rate=1.5)
+    with pytest.raises(ValueError, match="split_rate"):
+        MaskNoiseConfig(split_rate=-0.1)
+    with pytest.raises(ValueError, match="fragment_size"):
+        MaskNoiseConfig(fragment_size=(0.5, 0.2))
+    with pytest.raises(ValueError, match="boundary_px"):
+        MaskNoiseConfig(boundary_px=-1.0)
 
+
+
+def test_oversplit_cuts_a_quarter_of_the_regions(exact_masks: list[np.ndarray], measured) -> None:
+    alone = mask_statistics(exact_masks, MaskNoiseConfig(split_rate=0.25))
+    assert alone["split"] == pytest.approx(0.25, abs=0.05)
+    assert alone["miss"] == 0.0 and alone["fragments"] == 0.0
+    over, moderate = measured["oversplit"], measured["moderate"]
+    assert moderate["split"] < 0.03 and 0.12 < over["split"] < 0.3  # merged pairs split apart count as unsplit
+    assert over["miss"] == pytest.approx(moderate["miss"], abs=0.04)
+    assert over["merge"] == pytest.approx(moderate["merge"], abs=0.12)
+    assert over["iou"] < moderate["iou"] - 0.04
+
+
+def test_split_halves_are_cut_by_a_straight_line() -> None:
+    mask = np.zeros((60, 60), np.int32)
+    yy, xx = np.mgrid[:60, :60]
+    mask[(yy - 30) ** 2 + (xx - 30) ** 2 <= 20**2] = 3
+    shares = []
+    for seed in range(40):
+        noisy = apply_mask_noise(mask, MaskNoiseConfig(split_rate=1.0), np.random.default_rng(seed))
+        labels, areas = np.unique(noisy[noisy > 0], return_counts=True)
+        assert labels[0] == 3 and len(labels) == 2 and areas.sum() == (mask > 0).sum()
+        shares.append(areas.min() / areas.sum())
+        for label in labels:  # each half is convex: it fills its own convex hull up to pixelation
+            rows, cols = np.nonzero(noisy == label)
+            assert ndimage.label(noisy == label)[1] == 1
+            assert len(rows) > 0.9 * ConvexHull(np.c_[rows, cols]).volume
+    assert 0.3 <= min(shares) and max(shares) <= 0.5
+
+
+def test_fragments_break_off_as_small_separate_regions() -> None:
+    mask = np.zeros((80, 80), np.int32)
+    mask[20:60, 20:60] = 5
+    counts, sizes = [], []
+    for seed in range(30):
+        noisy = apply_mask_noise(mask, MaskNoiseConfig(fragment_rate=1.0), np.random.default_rng(seed))
+        labels, areas = np.unique(noisy[noisy > 0], return_counts=True)
+        assert labels[0] == 5 and areas[0] > 0.5 * 1600
+        pieces = labels[1:]
+        counts.append(len(pieces))
+        for piece in pieces:
+            sizes.append((noisy == piece).sum() / 1600)
+            grown = ndimage.binary_dilation(noisy == piece, np.ones((3, 3), bool))
+            assert not np.any(grown & (noisy == 5)), "a 1 px gap cuts each fragment off"
+    assert set(counts) == {1, 2}
+    assert 0.01 < np.mean(sizes) < 0.2
+    small = np.zeros((20, 20), np.int32)
+    small[5:10, 5:10] = 1  # 25 px: too small to break
+    np.testing.assert_array_equal(apply_mask_noise(small, MaskNoiseConfig(fragment_rate=1.0),
+                                                   np.random.default_rng(0)), small)
+
+
+def test_stray_blobs_are_small_and_apart_from_crops() -> None:
+    mask = np.zeros((240, 320), np.int32)
+    mask[60:90, 60:90] = 1
+    mask[150:170, 200:220] = 2
+    config = MaskNoiseConfig(strays_per_view=6.0, stray_diameter=(3.0, 10.0))
+    counts, diameters = [], []
+    for seed in range(40):
+        noisy = apply_mask_noise(mask, config, np.random.default_rng(seed))
+        np.testing.assert_array_equal(noisy[mask > 0], mask[mask > 0])
+        strays = [label for label in np.unique(noisy) if label > 2]
+        counts.append(len(strays))
+        crops = ndimage.binary_dilation(mask > 0, np.ones((3, 3), bool), iterations=2)
+        for label in strays:
+            region = noisy == label
+            assert not np.any(region & crops), "stray blobs keep 2 px from the crops"
+            rows, cols = np.nonzero(region)
+            assert 40 <= rows.min() and rows.max() < 190 and 40 <= cols.min() and cols.max() < 240
+            diameters.append(np.sqrt(4.0 * region.sum() / np.pi))
+    assert np.mean(counts) == pytest.approx(6.0, abs=1.0)
+    assert 1.1 <= min(diameters) and max(diameters) <= 12.0 and 4.0 < np.median(diameters) < 8.0, diameters
+
+
+def test_scene_noise_has_fragments_and_strays(measured) -> None:
+    assert measured["mild"]["fragments"] == 0.0 and measured["moderate"]["fragments"] > 0.01
+    assert measured["severe"]["fragments"] > measured["moderate"]["fragments"]
+    assert 0.1 < measured["moderate"]["strays"] < 0.6
+    assert 0.7 < measured["severe"]["strays"] < 1.6
+
+
+def _disks(diameters: tuple[int, ...]) -> np.ndarray:
+    """Disks of the given diameters (px) far apart, labelled 1..n in that order."""
+    mask = np.zeros((130, 130 * len(diameters)), np.int32)
+    yy, xx = np.mgrid[: mask.shape[0], : mask.shape[1]]
+    for i, d in enumerate(diameters):
+        mask[(yy - 65) ** 2 + (xx - 65 - 130 * i) ** 2 <= (d / 2) ** 2] = i + 1
+    return mask
+
+
+@pytest.mark.parametrize("name, low, high", [("moderate", 0.5, 2.0), ("severe", 1.0, 3.0)])
+def test_boundary_moves_by_pixels_whatever_the_footprint(name: str, low: float, high: float) -> None:
+    """Severe masks erode or dilate by 1 to 3 px whether a crop is 8 or 100 px across."""
+    diameters = (8, 12, 20, 50, 100)
+    preset = MASK_NOISE_PRESETS[name]
+    config = MaskNoiseConfig(**{k: getattr(preset, k) for k in ("boundary", "boundary_px", "boundary_bias",
+                                                                 "boundary_max", "roughness")})
+    mask = _disks(diameters)
+    offsets = {d: [] for d in diameters}
+    for seed in range(80):
+        noisy = apply_mask_noise(mask, config, np.random.default_rng(seed))
+        for i, d in enumerate(diameters):
+            offsets[d].append(abs(np.sqrt((noisy == i + 1).sum() / np.pi) - np.sqrt((mask == i + 1).sum() / np.pi)))
+    means = {d: float(np.mean(v)) for d, v in offsets.items()}
+    assert all(low <= m <= high for m in means.values()), means
+    assert means[100] < 2.5 * means[8], means  # a size-relative model would move the 100 px disk 12 times more
+
+
+def test_small_and_thin_instances_are_missed_more_often() -> None:
+    mask = np.zeros((100, 200), np.int32)
+    mask[10:30, 10:30] = 1  # 400 px square, 22 px across
+    mask[50:53, 60:64] = 2  # 12 px: under 4 px across
+    yy, xx = np.mgrid[:100, :200]
+    ring = ((yy - 50) ** 2 + (xx - 150) ** 2 <= 18**2) & ((yy - 50) ** 2 + (xx - 154) ** 2 > 17**2)
+    mask[ring] = 3  # a crescent beside a leaf: ~170 px, 4 px thick
+    config = MaskNoiseConfig(small_miss=0.5, small_diameter=8.0, hidden_miss=0.6)
+    kept = np.array([[label in apply_mask_noise(mask, config, np.random.default_rng(s)) for label in (1, 2, 3)]
+                     for s in range(300)])
+    miss = 1.0 - kept.mean(axis=0)
+    assert miss[0] == 0.0
+    assert miss[1] == pytest.approx(0.5 * (1 - np.sqrt(4 * 12 / np.pi) / 8), abs=0.08)
+    assert 0.2 < miss[2] < 0.6
+
+
+def test_masks_at_a_lower_resolution_are_hurt_more(tmp_path: Path) -> None:
+    """The same plant and views at 160x120 and 320x240: boundaries move by as many pixels at both, so the
+    smaller footprints lose more IoU (a size-relative model moved them 0.6 times as far: 0.71 vs 1.18 px)."""
+    figures = {}
+    for width, height in ((160, 120), (320, 240)):
+        folder = tmp_path / f"r{width}"
+        generate_scene(folder, SceneConfig(num_views=6, width=width, height=height, seed=4))
+        scene = load_scene(folder)
+        masks = [read_instance_mask(folder / "ground_truth" / "instances" / f"{v.name}.png") for v in scene.views]
+        figures[width] = mask_statistics(masks, MASK_NOISE_PRESETS["severe"], min_pixels=8)
+    assert figures[160]["offset"] > 0.8 * figures[320]["offset"], figures
+    assert figures[160]["iou"] < figures[320]["iou"] - 0.01, figures

@@ -12,7 +12,7 @@ CropShape = Literal["auto", "sphere", "lobed", "pear", "oblate"]
 PlantKind = Literal["plant", "tree"]
 CameraPath = Literal["capture", "ring", "hemisphere"]
 CameraModel = Literal["PINHOLE", "OPENCV"]
-MaskNoiseName = Literal["clean", "mild", "moderate", "severe"]
+MaskNoiseName = Literal["clean", "mild", "moderate", "severe", "oversplit"]
 
 DEFAULT_INSTANCES: dict[PlantKind, int] = {"plant": 20, "tree": 120}
 """Crops placed when ``num_instances`` is not given."""
@@ -57,7 +57,9 @@ class SceneConfig:
     camera_model: CameraModel = "PINHOLE"
     """PINHOLE, or OPENCV to render through a fixed mild lens distortion (written to transforms.json)."""
     mask_noise: MaskNoiseName = "clean"
-    """Noise of the masks in instances/ (ground_truth/instances/ always holds the exact masks)."""
+    """Noise of the masks in instances/: clean (exact), mild, moderate, severe, or oversplit (moderate with a
+    quarter of the regions cut in two labels); see ``cropnerf_ns.synthetic.noise``. ground_truth/instances/
+    always holds the exact masks."""
     min_visible_pixels: int = 20
     """A crop counts (and stays in the scene) only if some view shows at least this many of its pixels."""
     point_spacing: float = 0.004

@@ -1,10 +1,23 @@
 """A model of the errors real 2D instance segmenters (SAM and the like) make, applied to exact masks.
 
-Per view, in this order: instances are missed (small ones, and ones broken
-into pieces by occluding leaves, more often), neighbouring instances are
-merged (touching ones most often, the gap between them filled), each remaining
-region's boundary is moved out or in by a few pixels (relative to its size,
-with a smooth wiggle; growth only into background), and the labels are permuted.
+Per view, in this order:
+
+1. instances are missed: at a base rate that grows for small ones and ones broken
+   into pieces by occluding leaves, plus extra chances for footprints only a few
+   pixels across and for thin slivers (crops mostly hidden);
+2. neighbouring instances are merged (touching ones most often, the gap between them filled);
+3. small fragments break off regions as regions of their own;
+4. each region's boundary moves out or in: a per-view bias and a per-region offset in
+   pixels, plus a part relative to the region's size, plus a smooth wiggle (growth only
+   into background);
+5. regions are over-segmented: cut in two labels along a straight line through them;
+6. stray blobs (false positives) appear on the background near the crops;
+7. the labels are permuted.
+
+Errors a segmenter makes in pixels (boundaries, stray blobs, the smallest footprint it
+finds) are given in pixels, so the same preset does relatively more harm at lower
+resolutions, as it does with real segmenters. Every random choice comes from the
+generator passed in.
 """
 
 from __future__ import annotations
@@ -14,54 +27,102 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+EIGHT = np.ones((3, 3), bool)
+"""8-connectivity, for pieces of a region."""
+
 
 @dataclass(frozen=True)
 class MaskNoiseConfig:
-    """Strength of each error; all zero / False leaves a mask unchanged."""
+    """Strength of each error; all zero / False leaves a mask unchanged. Lengths and areas are in pixels."""
 
     miss_rate: float = 0.0
     """Probability of missing an unbroken instance of the view's median area; scaled by
     sqrt(median area / area * fragments), at most 0.9 (fragments: pieces left by occluders)."""
     min_area: int = 0
     """Instances with fewer pixels than this are always missed."""
+    small_miss: float = 0.0
+    """Extra probability of missing an instance narrower than ``small_diameter``; it rises linearly from 0 at
+    that equivalent diameter to ``small_miss`` at 0 px (segmenters lose objects a few pixels across)."""
+    small_diameter: float = 0.0
+    """Equivalent diameter (px) under which ``small_miss`` applies."""
+    hidden_miss: float = 0.0
+    """Extra probability of missing a thin, mostly hidden instance: it rises linearly from 0 at a thickness of
+    ``hidden_thickness`` to ``hidden_miss`` at 0. Thickness is the largest inscribed radius over the equivalent
+    radius (about 0.9 for a whole disk, 0.7 for half a disk, under 0.5 for a sliver beside a leaf)."""
+    hidden_thickness: float = 0.6
+    """Thickness under which ``hidden_miss`` applies."""
     merge_rate: float = 0.0
     """Probability of merging two touching instances; falls linearly to 0 at a gap of ``merge_distance + 1`` px."""
     merge_distance: float = 0.0
     """Largest gap in pixels between two instances that can still be merged."""
+    split_rate: float = 0.0
+    """Fraction of regions at least ``split_min_diameter`` across cut in two labels along a straight line
+    within a quarter of their equivalent radius of their centroid (over-segmentation, as SAM does on lobed crops)."""
+    split_min_diameter: float = 5.0
+    """Smallest equivalent diameter (px) of a region that can be split."""
+    fragment_rate: float = 0.0
+    """Fraction of regions of at least ``fragment_min_area`` px from which one or two pieces break off, each
+    a region of its own cut off by a 1 px gap (a crop broken into pieces by highlights, lint or thin occluders)."""
+    fragment_min_area: int = 30
+    """Smallest region (px) that can lose fragments."""
+    fragment_size: tuple[float, float] = (0.25, 0.45)
+    """Range of a fragment's radius as a fraction of its region's equivalent radius."""
     boundary: float = 0.0
-    """Standard deviation of the boundary offset, as a fraction of the instance's equivalent radius."""
+    """Standard deviation of the size-relative part of the boundary offset, as a fraction of the equivalent radius."""
+    boundary_px: float = 0.0
+    """Standard deviation in pixels of the per-region part of the boundary offset, whatever the region's size."""
+    boundary_bias: float = 0.0
+    """Half-range in pixels of a per-view boundary offset shared by all its regions (a segmenter's threshold
+    that dilates or erodes a whole image)."""
     boundary_max: float = 0.0
     """Largest boundary offset in pixels (either way)."""
     roughness: float = 0.0
     """Amplitude in pixels of a smooth random wiggle of the boundary."""
+    strays_per_view: float = 0.0
+    """Mean number of stray false-positive blobs per view (Poisson), each a region of its own, placed on
+    background at least 2 px from any region, within the crops' bounding box grown by 20 px."""
+    stray_diameter: tuple[float, float] = (3.0, 10.0)
+    """Range of a stray blob's length in pixels (an ellipse 0.5-1 times as wide, its edge wobbling by 10%)."""
     permute_labels: bool = False
-    """Relabel the view's instances 1..L in random order (labels then say nothing across views)."""
+    """Relabel the view's regions 1..L in random order (labels then say nothing across views)."""
 
     def __post_init__(self) -> None:
-        for name in ("miss_rate", "merge_rate"):
+        for name in ("miss_rate", "small_miss", "hidden_miss", "merge_rate", "split_rate", "fragment_rate"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"MaskNoiseConfig: {name} must be within 0-1")
-        for name in ("min_area", "merge_distance", "boundary", "boundary_max", "roughness"):
+        for name in ("min_area", "small_diameter", "hidden_thickness", "merge_distance", "split_min_diameter",
+                     "fragment_min_area", "boundary", "boundary_px", "boundary_bias", "boundary_max", "roughness",
+                     "strays_per_view"):
             if getattr(self, name) < 0:
                 raise ValueError(f"MaskNoiseConfig: {name} must be >= 0")
+        for name in ("fragment_size", "stray_diameter"):
+            low, high = getattr(self, name)
+            if not 0 < low <= high:
+                raise ValueError(f"MaskNoiseConfig: {name} must be a range (low, high) with 0 < low <= high")
 
 
+_MODERATE = dict(
+    miss_rate=0.06, min_area=12, small_miss=0.3, small_diameter=6.0, hidden_miss=0.3, merge_rate=0.4,
+    merge_distance=3.0, fragment_rate=0.05, boundary=0.1, boundary_px=0.5, boundary_bias=0.5, boundary_max=2.0,
+    roughness=0.6, strays_per_view=0.3, permute_labels=True,
+)
 MASK_NOISE_PRESETS: dict[str, MaskNoiseConfig] = {
     "clean": MaskNoiseConfig(),
     "mild": MaskNoiseConfig(
-        miss_rate=0.02, min_area=6, merge_rate=0.15, merge_distance=1.0,
-        boundary=0.08, boundary_max=1.0, roughness=0.3, permute_labels=True,
+        miss_rate=0.02, min_area=6, small_miss=0.1, small_diameter=5.0, merge_rate=0.15, merge_distance=1.0,
+        boundary=0.06, boundary_px=0.3, boundary_bias=0.3, boundary_max=1.0, roughness=0.3, strays_per_view=0.1,
+        permute_labels=True,
     ),
-    "moderate": MaskNoiseConfig(
-        miss_rate=0.08, min_area=12, merge_rate=0.4, merge_distance=3.0,
-        boundary=0.15, boundary_max=2.0, roughness=0.6, permute_labels=True,
-    ),
+    "moderate": MaskNoiseConfig(**_MODERATE),
     "severe": MaskNoiseConfig(
-        miss_rate=0.12, min_area=20, merge_rate=0.75, merge_distance=5.0,
-        boundary=0.25, boundary_max=3.0, roughness=0.8, permute_labels=True,
+        miss_rate=0.1, min_area=20, small_miss=0.4, small_diameter=8.0, hidden_miss=0.5, merge_rate=0.75,
+        merge_distance=5.0, fragment_rate=0.1, boundary=0.1, boundary_px=1.0, boundary_bias=1.0, boundary_max=3.0,
+        roughness=0.8, strays_per_view=1.2, permute_labels=True,
     ),
+    "oversplit": MaskNoiseConfig(**(_MODERATE | dict(split_rate=0.25))),
 }
-"""Named noise levels from exact masks to a poor segmenter; severity grows in this order."""
+"""Named noise levels from exact masks to a poor segmenter (clean, mild, moderate, severe: severity grows in
+this order), and ``oversplit``: moderate with a quarter of the regions cut in two labels."""
 
 
 def apply_mask_noise(mask: np.ndarray, config: MaskNoiseConfig, rng: np.random.Generator) -> np.ndarray:
@@ -69,7 +130,8 @@ def apply_mask_noise(mask: np.ndarray, config: MaskNoiseConfig, rng: np.random.G
 
     The input is not changed. With ``permute_labels`` the output's labels are
     1..L in random order; otherwise the input's labels are kept (a merged region
-    takes the smallest of its labels), so the ``clean`` preset returns the input.
+    takes the smallest of its labels; split halves, fragments and stray blobs
+    take new labels above the largest), so the ``clean`` preset returns the input.
     """
     mask = np.asarray(mask)
     if mask.ndim != 2 or not np.issubdtype(mask.dtype, np.integer) or (mask.size and mask.min() < 0):
@@ -80,19 +142,28 @@ def apply_mask_noise(mask: np.ndarray, config: MaskNoiseConfig, rng: np.random.G
         return out
     out = _miss(out, labels, areas, config, rng)
     out = _merge(out, config, rng)
+    out = _fragment(out, config, rng)
     out = _move_boundaries(out, config, rng)
+    out = _split(out, config, rng)
+    out = _add_strays(out, mask > 0, config, rng)
     return _relabel(out, config.permute_labels, rng)
 
 
 def _miss(out: np.ndarray, labels: np.ndarray, areas: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
-    """Set missed instances to background: small ones and ones broken up by occluders more often."""
+    """Set missed instances to background: small, broken-up and thin (mostly hidden) ones more often."""
     p = np.zeros(len(labels))
-    if config.miss_rate > 0.0:
-        windows = _windows(out, 0)
-        fragments = np.array(
-            [ndimage.label(out[windows[int(label)]] == label, structure=np.ones((3, 3)))[1] for label in labels]
-        )
+    if config.miss_rate > 0.0 or config.hidden_miss > 0.0:
+        windows = _windows(out, 1)
+        fragments, thickness = np.ones(len(labels)), np.ones(len(labels))
+        for i, label in enumerate(labels):
+            region = out[windows[int(label)]] == label
+            fragments[i] = ndimage.label(region, structure=EIGHT)[1]
+            thickness[i] = ndimage.distance_transform_edt(region).max() / np.sqrt(areas[i] / np.pi)
         p = np.minimum(config.miss_rate * np.sqrt(np.median(areas) / areas * fragments), 0.9)
+        p = 1.0 - (1.0 - p) * (1.0 - config.hidden_miss * np.clip(1.0 - thickness / config.hidden_thickness, 0, 1))
+    if config.small_miss > 0.0 and config.small_diameter > 0.0:
+        diameter = np.sqrt(4.0 * areas / np.pi)
+        p = 1.0 - (1.0 - p) * (1.0 - config.small_miss * np.clip(1.0 - diameter / config.small_diameter, 0, 1))
     missed = (rng.random(len(labels)) < p) | (areas < config.min_area)
     if np.any(missed):
         out[np.isin(out, labels[missed])] = 0
@@ -157,17 +228,72 @@ def _merge(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
     return out
 
 
-def _move_boundaries(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
-    """Grow or shrink each region by a size-relative offset plus a smooth wiggle (growth into background only)."""
-    if config.boundary <= 0.0 and config.roughness <= 0.0:
+def _split(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
+    """Cut a ``split_rate`` share of the regions in two labels along a random line near their centroid."""
+    if config.split_rate <= 0.0:
         return out
+    next_label = int(out.max()) + 1
+    for label, win in _windows(out, 0).items():
+        sub = out[win]
+        rows, cols = np.nonzero(sub == label)
+        radius = np.sqrt(rows.size / np.pi)
+        if rng.random() >= config.split_rate or 2.0 * radius < config.split_min_diameter:
+            continue
+        angle = rng.uniform(0.0, np.pi)
+        side = (rows - rows.mean()) * np.cos(angle) + (cols - cols.mean()) * np.sin(angle)
+        cut = side > rng.uniform(-0.25, 0.25) * radius
+        if 0 < cut.sum() < rows.size:
+            sub[rows[cut], cols[cut]] = next_label
+            next_label += 1
+    return out
+
+
+def _fragment(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
+    """Break one or two pieces off a ``fragment_rate`` share of the regions, each cut off by a 1 px gap."""
+    if config.fragment_rate <= 0.0:
+        return out
+    next_label = int(out.max()) + 1
+    for label, win in _windows(out, 1).items():
+        sub = out[win]
+        region = sub == label
+        area = int(region.sum())
+        if rng.random() >= config.fragment_rate or area < config.fragment_min_area:
+            continue
+        radius = np.sqrt(area / np.pi)
+        rows, cols = np.nonzero(region)
+        far = np.hypot(rows - rows.mean(), cols - cols.mean()) > 0.4 * radius  # pieces break off near the edge
+        if not far.any():
+            continue
+        for _ in range(int(rng.integers(1, 3))):
+            k = rng.choice(np.flatnonzero(far))
+            size = max(rng.uniform(*config.fragment_size) * radius, 1.5)
+            yy, xx = np.ogrid[: sub.shape[0], : sub.shape[1]]
+            piece = (sub == label) & ((yy - rows[k]) ** 2 + (xx - cols[k]) ** 2 <= size * size)
+            moat = ndimage.binary_dilation(piece, EIGHT) & ~piece & (sub == label)
+            if piece.sum() < 2 or (sub == label).sum() - piece.sum() - moat.sum() < 0.5 * area:
+                continue
+            sub[moat] = 0
+            sub[piece] = next_label
+            next_label += 1
+    return out
+
+
+def _move_boundaries(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
+    """Grow or shrink each region by a pixel and a size-relative offset plus a smooth wiggle (growth into
+    background only)."""
+    if config.boundary <= 0.0 and config.boundary_px <= 0.0 and config.boundary_bias <= 0.0 and config.roughness <= 0:
+        return out
+    bias = rng.uniform(-config.boundary_bias, config.boundary_bias) if config.boundary_bias > 0.0 else 0.0
     pad = int(np.ceil(config.boundary_max + config.roughness)) + 2
     original = out.copy()
     for label, win in _windows(original, pad).items():
         sub = original[win]
         region = sub == label
         radius = np.sqrt(region.sum() / np.pi)
-        offset = float(np.clip(rng.normal(0.0, config.boundary * radius), -config.boundary_max, config.boundary_max))
+        offset = bias + rng.normal(0.0, config.boundary * radius)
+        if config.boundary_px > 0.0:
+            offset += rng.normal(0.0, config.boundary_px)
+        offset = float(np.clip(offset, -config.boundary_max, config.boundary_max))
         wiggle = np.zeros(region.shape)
         if config.roughness > 0.0:
             field = ndimage.gaussian_filter(rng.normal(size=region.shape), sigma=2.0)
@@ -181,6 +307,41 @@ def _move_boundaries(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarra
         target = out[win]
         target[region & ~grown] = 0
         target[grown & ~region & (sub == 0) & (target == 0)] = label
+    return out
+
+
+def _add_strays(out: np.ndarray, crops: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
+    """Add about ``strays_per_view`` small false-positive blobs on background near the crops."""
+    if config.strays_per_view <= 0.0:
+        return out
+    count = int(rng.poisson(config.strays_per_view))
+    rows, cols = np.nonzero(crops)
+    h, w = out.shape
+    top, bottom = max(rows.min() - 20, 0), min(rows.max() + 21, h)
+    left, right = max(cols.min() - 20, 0), min(cols.max() + 21, w)
+    blocked = ndimage.binary_dilation(out > 0, EIGHT, iterations=2)
+    next_label = int(out.max()) + 1
+    for _ in range(count):
+        diameter = rng.uniform(*config.stray_diameter)
+        half = int(np.ceil(diameter / 2.0)) + 1
+        yy, xx = np.mgrid[-half : half + 1, -half : half + 1].astype(float)
+        angle, squash = rng.uniform(0.0, np.pi), rng.uniform(0.5, 1.0)
+        u = xx * np.cos(angle) + yy * np.sin(angle)
+        v = (yy * np.cos(angle) - xx * np.sin(angle)) / squash
+        wobble = ndimage.gaussian_filter(rng.normal(size=u.shape), sigma=1.0)
+        blob = np.hypot(u, v) + 0.1 * diameter * wobble / max(wobble.std(), 1e-9) <= diameter / 2.0
+        if not blob.any():
+            continue
+        for _ in range(10):  # a few tries to find free background
+            y = int(rng.integers(top, max(bottom - blob.shape[0], top) + 1))
+            x = int(rng.integers(left, max(right - blob.shape[1], left) + 1))
+            window = (slice(y, y + blob.shape[0]), slice(x, x + blob.shape[1]))
+            piece = blob[: h - y, : w - x]
+            if piece.any() and not np.any(blocked[window] & piece):
+                out[window][piece] = next_label
+                blocked[window] |= ndimage.binary_dilation(piece, EIGHT, iterations=2)
+                next_label += 1
+                break
     return out
 
 
