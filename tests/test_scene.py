@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -195,3 +196,87 @@ def test_check_command(tmp_path):
     )
     assert bad.returncode == 1
     assert "error:" in bad.stdout and "f0.png: image not found" in bad.stdout and "Traceback" not in bad.stderr
+
+
+def test_semantic_only_flag_from_masks_json(tmp_path):
+    root = make_scene(tmp_path, num_frames=3, masked=(0, 1))
+    (root / "other").mkdir()
+    Image.fromarray(np.ones((H, W), np.uint8)).save(root / "other" / "m.png")
+    edit_transforms(root, lambda m: m["frames"][2].update(instance_path="other/m.png"))
+    assert not load_scene(root).semantic_only and load_scene(root).mask_info is None
+    (root / "instances" / "masks.json").write_text(json.dumps({"format": "fruitnerf", "semantic_only": True}))
+    scene = load_scene(root)
+    assert scene.semantic_only and scene.mask_info["format"] == "fruitnerf"
+    assert [v.semantic_only for v in scene.views] == [True, True, False]  # other/m.png is not an imported mask
+
+
+@pytest.mark.parametrize("text", ["{not json", json.dumps({"semantic_only": "yes"}), "[1, 2]"])
+def test_bad_masks_json(tmp_path, text):
+    root = make_scene(tmp_path)
+    (root / "instances" / "masks.json").write_text(text)
+    (problem,) = _errors(root)
+    assert problem.startswith(str(root / "instances" / "masks.json")) and "re-run cropnerf-import-masks" in problem
+
+
+def test_poses_without_images(tmp_path):
+    root = make_scene(tmp_path, masked=())
+    (root / "images" / "f1.png").unlink()
+    assert "f1.png: image not found" in _errors(root)[0]
+    scene = load_scene(root, require_images=False)
+    assert len(scene.views) == 3 and (scene.views[1].camera.width, scene.views[1].camera.height) == (W, H)
+    edit_transforms(root, lambda m: m.pop("w"))
+    with pytest.raises(SceneError, match="f1.png: image not found"):
+        load_scene(root, require_images=False)
+
+
+def ring_scene(root: Path, masked: tuple[int, ...], num_frames: int = 12) -> Path:
+    """Views on a ring around the origin (30 degrees apart), looking at it; ``masked`` have a mask."""
+    (root / "images").mkdir(parents=True)
+    (root / "instances").mkdir()
+    frames = []
+    for i in range(num_frames):
+        angle = 2 * np.pi * i / num_frames
+        back = np.array([np.cos(angle), np.sin(angle), 0.5])
+        back /= np.linalg.norm(back)
+        right = np.cross([0.0, 0.0, 1.0], back)
+        right /= np.linalg.norm(right)
+        c2w = np.eye(4)
+        c2w[:3, :3] = np.stack([right, np.cross(back, right), back], axis=1)
+        c2w[:3, 3] = 2 * back
+        Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(root / "images" / f"v{i:02d}.png")
+        if i in masked:
+            mask = np.zeros((H, W), np.uint8)
+            mask[5:10, 5:10] = 1
+            Image.fromarray(mask).save(root / "instances" / f"v{i:02d}.png")
+        frames.append({"file_path": f"images/v{i:02d}.png", "transform_matrix": c2w.tolist()})
+    meta = {"fl_x": 30.0, "fl_y": 30.0, "cx": 16.0, "cy": 12.0, "w": W, "h": H, "frames": frames}
+    (root / "transforms.json").write_text(json.dumps(meta))
+    return root
+
+
+def _check(root: Path) -> str:
+    """cropnerf-check's output on a wide terminal, whitespace and table rules collapsed."""
+    env = {**os.environ, "COLUMNS": "250"}
+    run = subprocess.run(
+        [sys.executable, "-m", "cropnerf_ns.cli.check", str(root)], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert run.returncode == 0, run.stderr
+    return " ".join(run.stdout.replace("│", " ").split())
+
+
+def test_check_masked_views_and_coverage(tmp_path):
+    one_side = _check(ring_scene(tmp_path / "one_side", masked=(0, 1, 2)))
+    assert "masked views v00, v01, v02 " in one_side
+    assert "largest azimuth gap 300 deg (all views: 30 deg), elevations 27 to 27 deg" in one_side
+    assert "warning: the masked views do not surround the plant: 300 deg of azimuth between the masked views v02 and v00 has none" in one_side
+    assert "cropnerf-pick-views" in one_side
+    around = _check(ring_scene(tmp_path / "around", masked=(0, 3, 6, 9)))
+    assert "largest azimuth gap 90 deg" in around and "do not surround" not in around
+    everything = _check(ring_scene(tmp_path / "all", masked=tuple(range(12))))
+    assert "masked views" not in everything.replace("views with an instance mask", "") and "do not surround" not in everything
+
+
+def test_check_reports_semantic_only(tmp_path):
+    root = make_scene(tmp_path)
+    (root / "instances" / "masks.json").write_text(json.dumps({"format": "fruitnerf", "semantic_only": True}))
+    assert "fruitnerf (semantic-only: touching crops may share a label)" in _check(root)

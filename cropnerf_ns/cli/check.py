@@ -14,8 +14,11 @@ from rich.progress import track
 from rich.table import Table
 
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
+from cropnerf_ns.masks.coverage import SURROUND_GAP_DEG, azimuths_and_elevations, coverage, plant_frame
 
 CONSOLE = Console()
+_LISTED = 40
+"""Masked views named in the summary table; more are listed with ``--per-view``."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,14 @@ def main(scene: tyro.conf.Positional[Path], per_view: bool = False) -> None:
     table = Table(title=f"Scene {loaded.root}", show_header=False)
     table.add_row("views", str(summary.num_views))
     table.add_row("views with an instance mask", str(summary.num_masked_views))
+    masked = list(summary.instances_per_view)
+    if 0 < len(masked) < summary.num_views:
+        more = f" and {len(masked) - _LISTED} more (--per-view)" if len(masked) > _LISTED else ""
+        shown = ", ".join(masked[:_LISTED]) + more
+        table.add_row("masked views", shown)
+    if loaded.mask_info is not None:
+        kind = "semantic-only: touching crops may share a label" if loaded.semantic_only else "instances"
+        table.add_row("masks imported from", f"{loaded.mask_info.get('format', '?')} ({kind})")
     sizes = ", ".join(f"{w}x{h} ({n} views)" for (w, h), n in sorted(summary.image_sizes.items()))
     table.add_row("image size", sizes)
     counts = np.array(list(summary.instances_per_view.values()))
@@ -77,6 +88,40 @@ def main(scene: tyro.conf.Positional[Path], per_view: bool = False) -> None:
             CONSOLE.print(f"{name}: {count} instances", highlight=False)
     if summary.num_masked_views == 0:
         CONSOLE.print("[yellow]warning:[/] no view has an instance mask; counting needs masks in some views")
+    else:
+        report_coverage(loaded, CONSOLE)
+
+
+def report_coverage(scene: Scene, console: Console) -> None:
+    """Print where the masked views are around the plant; warn when they leave a side of it unmasked.
+
+    The warning needs the capture itself to go around the plant (no gap between all views over
+    :data:`SURROUND_GAP_DEG`) and the masked views to leave a larger gap than that.
+    """
+    masked = [i for i, v in enumerate(scene.views) if v.mask_path is not None]
+    if not masked or len(masked) == len(scene.views):
+        return
+    frame = plant_frame(scene.cameras)
+    if frame is None:
+        console.print("masked views: the cameras do not look at a common point, so their spread is not checked")
+        return
+    azimuth, elevation = azimuths_and_elevations(scene.cameras, frame)
+    everything, labelled = coverage(azimuth, elevation), coverage(azimuth[masked], elevation[masked])
+    low, high = labelled.elevation_range_deg
+    console.print(
+        f"masked views around the plant: largest azimuth gap {labelled.largest_gap_deg:.0f} deg"
+        f" (all views: {everything.largest_gap_deg:.0f} deg), elevations {low:.0f} to {high:.0f} deg",
+        highlight=False,
+    )
+    if round(everything.largest_gap_deg) <= SURROUND_GAP_DEG < round(labelled.largest_gap_deg):  # as printed
+        first, last = (scene.views[masked[i]].name for i in labelled.gap_between)
+        console.print(
+            f"[yellow]warning:[/] the masked views do not surround the plant: {labelled.largest_gap_deg:.0f} deg of"
+            f" azimuth between the masked views {first} and {last} has none; mask views from that side too"
+            f" (cropnerf-pick-views {scene.root} -n 5 --extend lists which)",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 def entrypoint() -> None:

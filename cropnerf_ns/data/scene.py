@@ -6,12 +6,17 @@ OpenGL poses, intrinsics global or per frame, ``OPENCV`` distortion allowed) and
 image's size (0 = background, 1..L = crop instances of that view only): a frame
 names its mask with ``"instance_path"``, otherwise ``instances/<image stem>.png``
 is used when it exists. Views without a mask are allowed.
+
+``instances/masks.json`` (written by ``cropnerf-import-masks``) describes the masks in ``instances/``:
+its ``"format"`` and ``"source"``, and ``"semantic_only": true`` when the labels are connected
+components of binary crop masks (FruitNeRF), so touching crops may share one label. Views whose mask
+lies in ``instances/`` carry that flag as :attr:`View.semantic_only`.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +26,8 @@ from cropnerf_ns.data.cameras import SUPPORTED_CAMERA_MODELS, Camera
 
 TRANSFORMS_FILE = "transforms.json"
 MASKS_DIR = "instances"
+MASK_INFO_FILE = "masks.json"
+"""File in ``instances/`` describing its masks (format, source, ``semantic_only``)."""
 _MASK_MODES = {"L", "I;16", "I;16B", "I;16L", "I", "P", "1"}
 """PIL modes of single-channel integer PNGs (palette PNGs are read as their indices)."""
 _INTRINSICS = ("fl_x", "fl_y", "cx", "cy")
@@ -42,6 +49,9 @@ class View:
     image_path: Path
     camera: Camera
     mask_path: Path | None = None
+    semantic_only: bool = False
+    """True when the mask's labels are connected components of a binary crop mask: one label may
+    cover several touching crops (a merged region), though never part of a crop and a background."""
 
     @property
     def name(self) -> str:
@@ -62,11 +72,18 @@ class Scene:
     root: Path
     views: tuple[View, ...]
     metadata: dict
+    mask_info: dict | None = None
+    """The parsed ``instances/masks.json``, or None when there is none."""
 
     @property
     def masked_views(self) -> tuple[View, ...]:
         """The views that have an instance mask."""
         return tuple(v for v in self.views if v.mask_path is not None)
+
+    @property
+    def semantic_only(self) -> bool:
+        """True when some masked view's labels are semantic-only (see :attr:`View.semantic_only`)."""
+        return any(v.semantic_only for v in self.views)
 
     @property
     def cameras(self) -> list[Camera]:
@@ -88,12 +105,14 @@ def read_instance_mask(path: Path, expected_size: tuple[int, int] | None = None)
         return np.asarray(img, dtype=np.int32)
 
 
-def load_scene(path: str | Path) -> Scene:
+def load_scene(path: str | Path, require_images: bool = True) -> Scene:
     """Read ``path`` (a scene folder or its ``transforms.json``) and validate it.
 
     Checks every file's presence and header (image sizes, mask format and size)
     without decoding pixels. All problems are collected and raised together as
     one :class:`SceneError`, one line per problem, each naming its file.
+    With ``require_images=False`` a missing image is accepted when ``w`` and ``h``
+    are given (for tools that need the poses only, before the images exist).
     """
     path = Path(path)
     transforms = path if path.suffix == ".json" else path / TRANSFORMS_FILE
@@ -114,7 +133,7 @@ def load_scene(path: str | Path) -> Scene:
     for index, frame in enumerate(frames):
         where = f"{transforms} frame {index}"
         try:
-            view = _parse_frame(root, meta, frame, where, problems)
+            view = _parse_frame(root, meta, frame, where, problems, require_images)
         except _FrameError as err:
             problems.append(str(err))
             continue
@@ -124,16 +143,40 @@ def load_scene(path: str | Path) -> Scene:
             problems.append(f"{where}: image stem {view.name!r} repeats frame {seen[view.name]}; stems must be unique")
         seen.setdefault(view.name, index)
         views.append(view)
+    mask_info = _read_mask_info(root / MASKS_DIR / MASK_INFO_FILE, problems)
     if problems:
         raise SceneError(problems)
-    return Scene(root=root, views=tuple(views), metadata=meta)
+    if mask_info is not None and mask_info.get("semantic_only"):
+        folder = root / MASKS_DIR
+        views = [
+            replace(v, semantic_only=True) if v.mask_path is not None and v.mask_path.parent == folder else v
+            for v in views
+        ]
+    return Scene(root=root, views=tuple(views), metadata=meta, mask_info=mask_info)
+
+
+def _read_mask_info(path: Path, problems: list[str]) -> dict | None:
+    """The parsed ``instances/masks.json`` (None if absent); problems are appended to ``problems``."""
+    if not path.is_file():
+        return None
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        problems.append(f"{path}: not valid JSON ({err.__class__.__name__}); re-run cropnerf-import-masks or delete it")
+        return None
+    if not isinstance(info, dict) or not isinstance(info.get("semantic_only", False), bool):
+        problems.append(f"{path}: \"semantic_only\" must be true or false; re-run cropnerf-import-masks or fix it")
+        return None
+    return info
 
 
 class _FrameError(Exception):
     """A frame is unusable; the message names the frame and the fix."""
 
 
-def _parse_frame(root: Path, meta: dict, frame: dict, where: str, problems: list[str]) -> View | None:
+def _parse_frame(
+    root: Path, meta: dict, frame: dict, where: str, problems: list[str], require_images: bool = True
+) -> View | None:
     """Build one view, adding file problems to ``problems``; None if its files are unusable."""
     if not isinstance(frame, dict) or "file_path" not in frame:
         raise _FrameError(f"{where}: missing \"file_path\"")
@@ -159,14 +202,17 @@ def _parse_frame(root: Path, meta: dict, frame: dict, where: str, problems: list
 
     image_path = root / frame["file_path"]
     if not image_path.is_file():
-        problems.append(f"{image_path}: image not found (named by {where})")
-        return None
-    try:
-        with _open_image(image_path) as img:
-            size = img.size
-    except SceneError as err:
-        problems.extend(err.problems)
-        return None
+        if require_images or get("w") is None or get("h") is None:
+            problems.append(f"{image_path}: image not found (named by {where})")
+            return None
+        size = (int(get("w")), int(get("h")))
+    else:
+        try:
+            with _open_image(image_path) as img:
+                size = img.size
+        except SceneError as err:
+            problems.extend(err.problems)
+            return None
     width, height = int(get("w", size[0])), int(get("h", size[1]))
     if (width, height) != size:
         problems.append(
