@@ -226,6 +226,10 @@ def test_refuses_to_overwrite_and_leaves_nothing_half_written(tmp_path: Path) ->
     assert (target / "keep.txt").read_text() == "mine"
     with pytest.raises(ValueError, match="4:3"):
         generate_scene(tmp_path / "bad", replace(TINY, width=200, height=100))
+    with pytest.raises(ValueError, match="crop_shape must be auto or one of sphere, lobed, pear, oblate"):
+        generate_scene(tmp_path / "bad", replace(TINY, crop_shape="cube"))
+    with pytest.raises(ValueError, match="mask_noise must be one of"):
+        generate_scene(tmp_path / "bad", replace(TINY, mask_noise="awful"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene"]
     generate_scene(target, TINY, overwrite=True)
     assert not (target / "keep.txt").exists() and (target / "transforms.json").is_file()
@@ -244,14 +248,15 @@ def test_sixteen_bit_masks_for_many_instances(tmp_path: Path) -> None:
 
 def test_cli_writes_a_scene_and_prints_a_summary(tmp_path: Path) -> None:
     out = tmp_path / "cli"
-    args = ["--output-dir", str(out), "--crop", "apple", "--num-instances", "12", "--num-views", "4",
-            "--width", "160", "--height", "120", "--mask-noise", "mild", "--seed", "3"]
+    args = ["--output-dir", str(out), "--crop", "apple", "--crop-shape", "pear", "--num-instances", "12",
+            "--num-views", "4", "--width", "160", "--height", "120", "--mask-noise", "oversplit", "--seed", "3"]
     run = subprocess.run([sys.executable, "-m", "cropnerf_ns.cli.synth", *args], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0, run.stderr
     truth = read_ground_truth(out)
-    assert f"{truth.count} apple instances" in run.stdout and "4 views" in run.stdout
-    assert truth.config["crop"] == "apple" and truth.config["seed"] == 3
+    assert f"{truth.count} apple instances" in run.stdout and "4 views" in run.stdout and "pear shape" in run.stdout
+    assert truth.config["crop"] == "apple" and truth.config["seed"] == 3 and truth.config["mask_noise"] == "oversplit"
+    assert json.loads((out / "ground_truth.json").read_text())["mask_noise"]["split_rate"] == 0.25
     again = subprocess.run([sys.executable, "-m", "cropnerf_ns.cli.synth", *args], capture_output=True, text=True,
                            timeout=120)
     assert again.returncode == 1 and "not empty" in again.stdout and "Traceback" not in again.stderr

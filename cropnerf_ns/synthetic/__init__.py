@@ -11,7 +11,6 @@ from cropnerf_ns.synthetic.config import SceneConfig
 from cropnerf_ns.synthetic.generate import generate_scene
 from cropnerf_ns.synthetic.ground_truth import CropInstance, GroundTruth, read_ground_truth
 from cropnerf_ns.synthetic.noise import MASK_NOISE_PRESETS, MaskNoiseConfig, apply_mask_noise
-from cropnerf_ns.synthetic.noise_stats import mask_statistics
 from cropnerf_ns.synthetic.points import read_points
 
 __all__ = [
@@ -22,7 +21,6 @@ __all__ = [
     "SceneConfig",
     "apply_mask_noise",
     "generate_scene",
-    "mask_statistics",
     "read_ground_truth",
     "read_points",
 ]

@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from cropnerf_ns.synthetic.shapes import NATURAL_SHAPE
+from cropnerf_ns.synthetic.noise import MASK_NOISE_PRESETS
+from cropnerf_ns.synthetic.shapes import NATURAL_SHAPE, SHAPES
 
 CropKind = Literal["cotton", "apple", "pear", "generic"]
 CropShape = Literal["auto", "sphere", "lobed", "pear", "oblate"]
@@ -70,6 +71,9 @@ class SceneConfig:
     def validate(self) -> None:
         """Raise ValueError with a one-line fix for options that cannot make a scene."""
         checks = [
+            (self.crop in NATURAL_SHAPE, f"crop must be one of {', '.join(NATURAL_SHAPE)}"),
+            (self.crop_shape in ("auto", *SHAPES), f"crop_shape must be auto or one of {', '.join(SHAPES)}"),
+            (self.mask_noise in MASK_NOISE_PRESETS, f"mask_noise must be one of {', '.join(MASK_NOISE_PRESETS)}"),
             (self.num_instances is None or self.num_instances >= 1, "num_instances must be at least 1"),
             (self.crop_diameter is None or 0.005 <= self.crop_diameter <= 0.5, "crop_diameter must be 0.005-0.5 m"),
             (self.max_cluster_size >= 1, "max_cluster_size must be at least 1"),

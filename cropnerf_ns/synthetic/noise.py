@@ -228,20 +228,28 @@ def _merge(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
     return out
 
 
+def _picked(out: np.ndarray, rate: float, min_area: float, pad: int, rng):
+    """Yield ``(label, window view, region)`` of the regions picked at ``rate`` with at least ``min_area`` px.
+
+    One draw per region in label order; the window (grown by ``pad``) is a view, so edits land in ``out``.
+    """
+    for label, win in _windows(out, pad).items():
+        sub = out[win]
+        region = sub == label
+        if rng.random() < rate and region.sum() >= min_area:
+            yield label, sub, region
+
+
 def _split(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
     """Cut a ``split_rate`` share of the regions in two labels along a random line near their centroid."""
     if config.split_rate <= 0.0:
         return out
     next_label = int(out.max()) + 1
-    for label, win in _windows(out, 0).items():
-        sub = out[win]
-        rows, cols = np.nonzero(sub == label)
-        radius = np.sqrt(rows.size / np.pi)
-        if rng.random() >= config.split_rate or 2.0 * radius < config.split_min_diameter:
-            continue
+    for _, sub, region in _picked(out, config.split_rate, np.pi * (config.split_min_diameter / 2.0) ** 2, 0, rng):
+        rows, cols = np.nonzero(region)
         angle = rng.uniform(0.0, np.pi)
         side = (rows - rows.mean()) * np.cos(angle) + (cols - cols.mean()) * np.sin(angle)
-        cut = side > rng.uniform(-0.25, 0.25) * radius
+        cut = side > rng.uniform(-0.25, 0.25) * np.sqrt(rows.size / np.pi)
         if 0 < cut.sum() < rows.size:
             sub[rows[cut], cols[cut]] = next_label
             next_label += 1
@@ -253,12 +261,8 @@ def _fragment(out: np.ndarray, config: MaskNoiseConfig, rng) -> np.ndarray:
     if config.fragment_rate <= 0.0:
         return out
     next_label = int(out.max()) + 1
-    for label, win in _windows(out, 1).items():
-        sub = out[win]
-        region = sub == label
+    for label, sub, region in _picked(out, config.fragment_rate, config.fragment_min_area, 1, rng):
         area = int(region.sum())
-        if rng.random() >= config.fragment_rate or area < config.fragment_min_area:
-            continue
         radius = np.sqrt(area / np.pi)
         rows, cols = np.nonzero(region)
         far = np.hypot(rows - rows.mean(), cols - cols.mean()) > 0.4 * radius  # pieces break off near the edge
