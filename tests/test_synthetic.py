@@ -182,6 +182,16 @@ def test_same_seed_same_files_other_seed_differs(tmp_path: Path) -> None:
     assert _folder_digest(tmp_path / "a") != _folder_digest(tmp_path / "c")
 
 
+def test_sparse_masks_every_nth_view(tmp_path: Path) -> None:
+    truth = generate_scene(tmp_path / "sparse", replace(TINY, num_views=7, mask_every=3, mask_noise="severe"))
+    scene = load_scene(tmp_path / "sparse")
+    assert [v.name for v in scene.masked_views] == ["frame_00001", "frame_00004", "frame_00007"]
+    assert len(list((tmp_path / "sparse" / "ground_truth" / "instances").iterdir())) == 7
+    assert truth.count == len(truth.instances) and max(i.views for i in truth.instances) > 3
+    with pytest.raises(ValueError, match="mask_every must be at least 1"):
+        generate_scene(tmp_path / "bad", replace(TINY, mask_every=0))
+
+
 def test_opencv_distortion_round_trips(tmp_path: Path) -> None:
     generate_scene(tmp_path / "d", replace(TINY, camera_model="OPENCV", num_views=4, width=320, height=240))
     scene = load_scene(tmp_path / "d")

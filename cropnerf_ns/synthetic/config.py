@@ -61,6 +61,9 @@ class SceneConfig:
     """Noise of the masks in instances/: clean (exact), mild, moderate, severe, or oversplit (moderate with a
     quarter of the regions cut in two labels); see ``cropnerf_ns.synthetic.noise``. ground_truth/instances/
     always holds the exact masks."""
+    mask_every: int = 1
+    """Write a mask to instances/ for every Nth view only (1 = all; 5 = sparse masks, as when a segmenter is run
+    on a few frames); the count still uses the exact masks of all views."""
     min_visible_pixels: int = 20
     """A crop counts (and stays in the scene) only if some view shows at least this many of its pixels."""
     point_spacing: float = 0.004
@@ -85,6 +88,7 @@ class SceneConfig:
                 self.camera_path != "capture" or abs(self.width * 3 - self.height * 4) <= 4,
                 f"the capture path is 4:3; use e.g. width {self.width} height {round(self.width * 3 / 4)}",
             ),
+            (self.mask_every >= 1, "mask_every must be at least 1"),
             (self.min_visible_pixels >= 1, "min_visible_pixels must be at least 1"),
             (0.0005 <= self.point_spacing <= 0.1, "point_spacing must be 0.0005-0.1 m"),
             (self.seed >= 0, "seed must be >= 0"),

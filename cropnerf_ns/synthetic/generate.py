@@ -5,7 +5,8 @@ plant stem at the origin)::
 
     transforms.json                 cameras (PINHOLE or OPENCV), one frame per image
     images/frame_00001.png ...      8-bit RGB renders
-    instances/frame_00001.png ...   instance masks given to the method (noisy unless mask_noise = clean)
+    instances/frame_00001.png ...   instance masks given to the method (noisy unless mask_noise = clean),
+                                    for every ``mask_every``-th view only (the others have none)
     ground_truth.json               count, instances (id, center, diameter, cluster), crop shape, config
     ground_truth/instances/*.png    exact masks labelled with the global instance id
     ground_truth/crop_points.ply    surface points of the counted crops, int ``instance`` per point
@@ -15,7 +16,8 @@ plant stem at the origin)::
 Counting rule: a crop counts if at least one exact mask shows ``min_visible_pixels``
 of it. Crops that no view shows that well are removed from the geometry before the
 final render, so every rendered crop is counted and every counted crop is rendered.
-Masks are 8-bit when there are at most 255 instances, else 16-bit.
+Exact masks are 8-bit when there are at most 255 instances, else 16-bit; a noisy mask is
+8-bit when its labels (split halves, fragments and stray blobs included) fit in 8 bits.
 """
 
 from __future__ import annotations
@@ -106,10 +108,14 @@ def _write_scene(root: Path, config: SceneConfig, progress: Progress | None) -> 
         name = FRAME_NAME.format(index + 1)
         rgb, exact = renderer.render(camera)
         pixels[index] = np.bincount(exact.ravel(), minlength=count + 1)
-        noisy = apply_mask_noise(exact, noise, np.random.default_rng([config.seed, 2, index]))
         Image.fromarray(rgb).save(root / "images" / name, compress_level=3)
         Image.fromarray(exact.astype(mask_dtype)).save(root / "ground_truth/instances" / name, compress_level=3)
-        Image.fromarray(noisy.astype(mask_dtype)).save(root / "instances" / name, compress_level=3)
+        if index % config.mask_every == 0:
+            noisy = apply_mask_noise(exact, noise, np.random.default_rng([config.seed, 2, index]))
+            if noisy.max() > np.iinfo(np.uint16).max:
+                raise ValueError(f"SceneConfig: a noisy mask has {noisy.max()} labels, more than 16-bit PNG holds")
+            noisy_dtype = np.uint8 if noisy.max() <= 255 else np.uint16  # splits, fragments, strays add labels
+            Image.fromarray(noisy.astype(noisy_dtype)).save(root / "instances" / name, compress_level=3)
         frames.append({"file_path": f"images/{name}", "transform_matrix": camera.camera_to_world.tolist()})
         if progress is not None:
             progress(index + 1, len(cameras))

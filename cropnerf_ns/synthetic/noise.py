@@ -22,7 +22,7 @@ generator passed in.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -101,7 +101,7 @@ class MaskNoiseConfig:
                 raise ValueError(f"MaskNoiseConfig: {name} must be a range (low, high) with 0 < low <= high")
 
 
-_MODERATE = dict(
+_MODERATE = MaskNoiseConfig(
     miss_rate=0.06, min_area=12, small_miss=0.3, small_diameter=6.0, hidden_miss=0.3, merge_rate=0.4,
     merge_distance=3.0, fragment_rate=0.05, boundary=0.1, boundary_px=0.5, boundary_bias=0.5, boundary_max=2.0,
     roughness=0.6, strays_per_view=0.3, permute_labels=True,
@@ -113,16 +113,19 @@ MASK_NOISE_PRESETS: dict[str, MaskNoiseConfig] = {
         boundary=0.06, boundary_px=0.3, boundary_bias=0.3, boundary_max=1.0, roughness=0.3, strays_per_view=0.1,
         permute_labels=True,
     ),
-    "moderate": MaskNoiseConfig(**_MODERATE),
+    "moderate": _MODERATE,
     "severe": MaskNoiseConfig(
         miss_rate=0.1, min_area=20, small_miss=0.4, small_diameter=8.0, hidden_miss=0.5, merge_rate=0.75,
         merge_distance=5.0, fragment_rate=0.1, boundary=0.1, boundary_px=1.0, boundary_bias=1.0, boundary_max=3.0,
         roughness=0.8, strays_per_view=1.2, permute_labels=True,
     ),
-    "oversplit": MaskNoiseConfig(**(_MODERATE | dict(split_rate=0.25))),
+    "oversplit": replace(_MODERATE, split_rate=0.25),
 }
 """Named noise levels from exact masks to a poor segmenter (clean, mild, moderate, severe: severity grows in
-this order), and ``oversplit``: moderate with a quarter of the regions cut in two labels."""
+this order), and ``oversplit``: moderate with a quarter of the regions cut in two labels. The base miss rates
+and boundary parts were set so that the missed, merged and boundary-IoU figures of the four graded presets on
+the default scene stay those of the first noise model (before fragments, strays and pixel offsets were added);
+``python -m cropnerf_ns.synthetic.noise_stats SCENE`` prints them."""
 
 
 def apply_mask_noise(mask: np.ndarray, config: MaskNoiseConfig, rng: np.random.Generator) -> np.ndarray:
