@@ -53,6 +53,9 @@ class CountingConfig:
     """Radius of each point's disk in the raster, in point spacings (fills the holes between points)."""
     depth_tolerance: float = 2.0
     """A crop point is visible when no environment surface is nearer by more than this many spacings."""
+    boundary_px: float = 3.0
+    """Mask boundary error tolerated when sizing mask regions, in pixels: visible crop within this distance of a
+    region counts to it (real segmenters erode or dilate boundaries by 1 to 3 pixels at any footprint)."""
     seed: int = 0
     """Seed of k-means and of the label-propagation order."""
 
@@ -68,8 +71,9 @@ class CountingConfig:
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
-        if self.depth_tolerance < 0:
-            raise ValueError(f"depth_tolerance must be >= 0, got {self.depth_tolerance}")
+        for name in ("depth_tolerance", "boundary_px"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.dbscan_min_points < 1 or self.num_subclusters < 1:
             raise ValueError("dbscan_min_points and num_subclusters must be >= 1")
 

@@ -274,8 +274,11 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     return out
 
 
-def subcluster_areas(view: ViewRaster, num_subclusters: int) -> tuple[np.ndarray, ...]:
-    """One view's row of :class:`Evidence`: ``(projected, visible, label, label_area, region_area, region_diameter)``."""
+def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_cells: float) -> tuple[np.ndarray, ...]:
+    """One view's row of :class:`Evidence`: ``(projected, visible, label, label_area, region_area, region_diameter)``.
+
+    ``boundary_cells``: the mask boundary error tolerated when sizing regions (:func:`mask_regions`).
+    """
     cells = np.flatnonzero(view.visible)
     owner = view.owner[cells]
     labels = view.labels[cells].astype(np.int64)
@@ -294,58 +297,76 @@ def subcluster_areas(view: ViewRaster, num_subclusters: int) -> tuple[np.ndarray
         last = np.flatnonzero(np.r_[subs[1:] != subs[:-1], True])
         label[subs[last]] = labs[last]
         label_area[subs[last]] = counts[last]
-        diameters, _ = mask_regions(view)
+        diameters, _ = mask_regions(view, boundary_cells)
         region[subs[last]] = np.nan_to_num(diameters[labs[last]])
         region_area[subs[last]] = np.bincount(labels[fg], minlength=span)[labs[last]]
     return view.projected, visible, label, label_area, region_area, region
 
 
 def mask_regions(
-    view: ViewRaster, min_coverage: float = 0.3, max_blocked: float = 0.35
+    view: ViewRaster, boundary_cells: float, min_coverage: float = 0.3, max_blocked: float = 0.35
 ) -> tuple[np.ndarray, np.ndarray]:
-    """World equivalent diameter of each mask label of the view, and whether it is a clean instance measure.
+    """World equivalent diameter of the crop each mask label of the view holds, and whether it is a clean measure.
 
     Returns ``(diameter, usable)``, indexed by label (NaN where no crop is seen
-    under a label). A label's angular diameter ``a = 2 sqrt(area / pi) / f`` at
-    the front-surface depth ``z`` of the crop under it gives ``d = a z / (1 - a / 2)``
-    (the silhouette lies half a diameter behind the front surface). ``usable``
-    marks labels that do not touch the image border (truncated), have at
-    least ``min_coverage`` of their cells on visible crop points (the cloud
-    explains the mask) and at most ``max_blocked`` of the cells around them
-    where more of the instance could hide (an occluded crop shows only part of
-    its silhouette).
+    under a label). A label's area is not its mask area but the visible crop
+    cells it explains: those under it, plus the unlabelled visible crop cells
+    within ``boundary_cells`` of it (given to the nearest label). A dilated
+    mask then adds no area beyond the crop, and an eroded one loses none, so a
+    segmenter's boundary error of a few pixels does not bias the size, at any
+    footprint. The angular diameter ``a = 2 sqrt(area / pi) / f`` at the
+    front-surface depth ``z`` of the crop under the label gives
+    ``d = a z / (1 - a / 2)`` (the silhouette lies half a diameter behind the
+    front surface). ``usable`` marks labels that do not touch the image border
+    (truncated), have at least ``min_coverage`` of their mask cells on visible
+    crop points (the cloud explains the mask) and at most ``max_blocked`` of
+    the cells around them where more of the instance could hide (an occluded
+    crop shows only part of its silhouette).
     """
     labels = view.labels.astype(np.int64)
     span = int(labels.max(initial=0)) + 1
+    lab2d = labels.reshape(view.grid.height, view.grid.width)
     area = np.bincount(labels, minlength=span)
     covered = np.bincount(labels, weights=view.visible, minlength=span)
-    lab2d = labels.reshape(view.grid.height, view.grid.width)
+    explained = covered.copy()
+    if span > 1:
+        gap, (rows, cols) = ndimage.distance_transform_edt(lab2d == 0, return_indices=True)
+        near = (view.visible.reshape(lab2d.shape) & (lab2d == 0) & (gap <= boundary_cells)).ravel()
+        explained += np.bincount(lab2d[rows, cols].ravel()[near], minlength=span)
     border = np.unique(np.r_[lab2d[0], lab2d[-1], lab2d[:, 0], lab2d[:, -1]])
     vis = view.visible & (labels > 0)
     depth = _median_by_group(labels[vis], view.owner_depth[vis], span)
-    angular = 2.0 * np.sqrt(area * view.grid.cell**2 / np.pi) / view.focal
+    angular = 2.0 * np.sqrt(explained * view.grid.cell**2 / np.pi) / view.focal
     diameter = angular * depth / np.maximum(1.0 - angular / 2.0, 1e-3)
     usable = (area > 0) & (covered >= min_coverage * np.maximum(area, 1)) & np.isfinite(diameter)
-    usable &= _ring_blocked(lab2d, (view.owner >= 0) & ~view.visible, span) <= max_blocked
+    crop_depth = np.where(view.owner >= 0, view.owner_depth, np.nan)
+    front = np.nan_to_num(depth - 0.5 * diameter, nan=np.inf)
+    usable &= _ring_blocked(lab2d, (view.owner >= 0) & ~view.visible, crop_depth, front, span) <= max_blocked
     usable[0] = False
     usable[border] = False
     return diameter, usable
 
 
-def _ring_blocked(labels: np.ndarray, hidden_crop: np.ndarray, span: int) -> np.ndarray:
+def _ring_blocked(
+    labels: np.ndarray, hidden_crop: np.ndarray, crop_depth: np.ndarray, front: np.ndarray, span: int
+) -> np.ndarray:
     """Per label, the fraction of the cells just outside its region that may hide more of it.
 
-    A ring cell may hide the instance when it shows another mask label (a crop in
-    front or touching) or holds a crop point hidden by the environment (a leaf in
-    front of the rest of the fruit). Indexed by label.
+    A ring cell may hide the instance when it holds a crop point hidden by the
+    environment (a leaf in front of the rest of the fruit), or shows another
+    mask label over a crop nearer than ``front`` (per label: its crop's depth
+    less half its width; a crop beside it, touching, hides nothing) or over no
+    crop point at all (depth unknown). Indexed by label.
     """
     hidden = hidden_crop.reshape(labels.shape)
+    depth = crop_depth.reshape(labels.shape)
     ring_total = np.zeros(span)
     ring_blocked = np.zeros(span)
     for shift in ((0, 1), (0, -1), (1, 0), (-1, 0)):
         neighbour = np.roll(labels, shift, axis=(0, 1))
         edge = (neighbour > 0) & (neighbour != labels)
-        blocked = (labels > 0) | hidden
+        in_front = ~(depth >= front[neighbour])
+        blocked = ((labels > 0) & in_front) | hidden
         ring_total += np.bincount(neighbour[edge], minlength=span)
         ring_blocked += np.bincount(neighbour[edge & blocked], minlength=span)
     return np.divide(ring_blocked, ring_total, out=np.zeros(span), where=ring_total > 0)

@@ -76,7 +76,7 @@ Progress = Callable[[str, int, int], None]
 
 VIEW_WORKERS = 2
 """Views rasterised at once (threads)."""
-SIZE_VIEWS = 24
+SIZE_VIEWS = 64
 """Masked views (evenly spread) used to estimate the instance diameter."""
 REGROUP = 0.3
 """cropnerf+: superclusters are regrouped so that parts closer than this many instance diameters share one
@@ -85,9 +85,6 @@ MIN_POINTS_FRACTION = 0.25
 """cropnerf+: DBSCAN's min_points is at most this fraction of the points a surface puts within eps."""
 MIN_SIZE_SAMPLES = 10
 """Fewest unoccluded mask instances for the size estimate before occluded ones are used as well."""
-SIZE_QUANTILE = 40.0
-"""Percentile of the mask instances' diameters taken as the instance diameter: below the median, as the
-regions that pass the occlusion filter are biased upwards by merged masks, not downwards."""
 BLOCK_SPACINGS = 16.0
 """Side of the environment blocks culled per view, in crop point spacings."""
 
@@ -312,7 +309,7 @@ def _map_views(
 def _estimate_diameter(
     cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig, report: Progress
 ) -> float:
-    """Diameter of the mask instances the crop cloud explains (scene units; :data:`SIZE_QUANTILE`), over
+    """Diameter of the mask instances the crop cloud explains (scene units; :func:`robust_diameter`), over
     evenly spread views."""
     order = np.unique(np.linspace(0, len(cameras) - 1, min(SIZE_VIEWS, len(cameras))).round().astype(int))
 
@@ -320,8 +317,9 @@ def _estimate_diameter(
         view = rasterise_view(cameras[j], mask, clouds, config.raster_cell, config.footprint, config.depth_tolerance)
         if view is None:
             return np.zeros(0), np.zeros(0)
-        diameters, usable = mask_regions(view)
-        return diameters[usable], diameters[mask_regions(view, max_blocked=1.0)[1]]
+        boundary = config.boundary_px / view.grid.cell
+        diameters, usable = mask_regions(view, boundary)
+        return diameters[usable], diameters[mask_regions(view, boundary, max_blocked=1.0)[1]]
 
     measured = _map_views(measure, masks, cameras, order.tolist(), "instance size", report)
     sizes = [m[0] for m in measured]
@@ -332,7 +330,22 @@ def _estimate_diameter(
     sizes = sizes[np.isfinite(sizes)]
     if len(sizes) == 0:
         return float(_fallback_diameter(clouds))
-    return float(np.percentile(sizes, SIZE_QUANTILE))
+    return robust_diameter(sizes)
+
+
+def robust_diameter(sizes: np.ndarray) -> float:
+    """The typical instance diameter among mask-region diameters ``sizes`` (any length unit; > 0, finite).
+
+    Fragments, partly hidden crops and stray blobs pull the plain median down;
+    merged neighbours pull the area-weighted median (weights ``d^2``) up. Their
+    geometric mean stays near the single-instance size when either kind of
+    error dominates, and equals both when the masks are clean.
+    """
+    order = np.argsort(sizes)
+    sizes = sizes[order]
+    mass = np.cumsum(sizes**2)
+    weighted = sizes[min(np.searchsorted(mass, 0.5 * mass[-1]), len(sizes) - 1)]
+    return float(np.sqrt(np.median(sizes) * weighted))
 
 
 def _fallback_diameter(clouds: Clouds) -> float:
@@ -375,7 +388,7 @@ def _gather_evidence(
         view = rasterise_view(cameras[j], mask, clouds, config.raster_cell, config.footprint, config.depth_tolerance)
         if view is None:
             return tuple(np.zeros(clouds.num_subclusters) for _ in range(6)), 0.0
-        return subcluster_areas(view, clouds.num_subclusters), view.cell_size
+        return subcluster_areas(view, clouds.num_subclusters, config.boundary_px / view.grid.cell), view.cell_size
 
     observed = _map_views(observe, masks, cameras, list(range(len(cameras))), "views", report)
     rows = [o[0] for o in observed]
