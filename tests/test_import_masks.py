@@ -150,6 +150,20 @@ def test_colour_background_and_alpha(tmp_path):
     assert_same_partition(imported(scene, "f1"), truth)
 
 
+def test_colour_slivers_kept_in_lossless_files(tmp_path):
+    """A 2 x 3 pixel sliver of its own colour has no flat pixel but is an instance; rim blends are not."""
+    scene = make_scene(tmp_path / "scene")
+    source = tmp_path / "colour"
+    source.mkdir()
+    rgb, truth = antialiased_discs()
+    rgb[60:62, 80:83] = (250, 250, 250)
+    truth[60:62, 80:83] = 7
+    Image.fromarray(rgb).save(source / "f0.png")
+    assert run_import(scene, "colour", source).instances == {"f0": 7}
+    assert_same_partition(imported(scene, "f0"), truth, boundary_band(truth) & (truth != 7))
+    assert run_import(scene, "colour", source, overwrite=True, min_sliver_pixels=7).instances == {"f0": 6}  # too small now
+
+
 # ---------------------------------------------------------------- COCO
 
 RLE_REFERENCE = "R=5P16K4M2N2N2O0O2O000O2O00000001N10001N101N2N2N3L5Jg63YI0000000000000b1"

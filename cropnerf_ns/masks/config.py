@@ -39,9 +39,12 @@ class MaskImportConfig:
     jpeg_tolerance: float = 40.0
     """Default ``colour_tolerance`` for JPEG: above JPEG's noise on flat areas at quality 75 and up (a few
     units per channel) and well below the distance between distinguishable instance colours."""
-    min_colour_pixels: int = 8
+    min_colour_pixels: int = 4
     """Colour images: flat pixels (all 8 neighbours within the tolerance) a colour needs to be an instance;
     antialiased rims and JPEG ringing are never flat, so they cannot become instances."""
+    min_sliver_pixels: int = 3
+    """Lossless colour images: an exact colour with too few flat pixels is still an instance when it covers
+    this many pixels and is not a blend of two instance colours (slivers of partly hidden crops)."""
     rim_radius: int = 2
     """Colour images: a pixel that is not flat joins the closest-coloured instance (or the background)
     found among the flat pixels within this many pixels; rims are 1-2 pixels wide."""
@@ -59,7 +62,7 @@ class MaskImportConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        for name in ("min_colour_pixels", "min_component_pixels"):
+        for name in ("min_colour_pixels", "min_sliver_pixels", "min_component_pixels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.rim_radius < 1:
