@@ -2,11 +2,24 @@
 
 One module per source format (``colour``, ``coco``, ``yolo``, ``sam``, ``semantic`` for FruitNeRF,
 ``labels``), shared helpers and the overlap rule in ``common``, the atomic import in ``importer``, and
-where masked views lie around the plant in ``coverage``. numpy, PIL and OpenCV only.
+where masked views lie around the plant in ``coverage``. numpy, PIL, scipy, scikit-image and OpenCV only.
+The names below are loaded on first use, so ``cropnerf-check`` (which needs ``coverage`` only) stays quick.
 """
 
-from cropnerf_ns.masks.common import MaskImportError
-from cropnerf_ns.masks.config import FORMATS, MaskImportConfig
-from cropnerf_ns.masks.importer import ImportReport, import_masks
+from importlib import import_module
 
-__all__ = ["FORMATS", "ImportReport", "MaskImportConfig", "MaskImportError", "import_masks"]
+_EXPORTS = {
+    "FORMATS": "cropnerf_ns.masks.config",
+    "MaskImportConfig": "cropnerf_ns.masks.config",
+    "MaskImportError": "cropnerf_ns.masks.common",
+    "ImportReport": "cropnerf_ns.masks.importer",
+    "import_masks": "cropnerf_ns.masks.importer",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
