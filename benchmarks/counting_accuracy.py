@@ -1,83 +1,123 @@
-"""Counting accuracy on generated scenes: MAPE / RMSE per mask-noise preset x variant, dev and held-out scenes.
+"""Counting accuracy in points mode: MAPE / RMSE per split x mask-noise preset x variant, plus robustness sweeps.
 
-    python benchmarks/counting_accuracy.py --cache-dir /tmp/cropnerf-scenes            # full table
-    python benchmarks/counting_accuracy.py --cache-dir DIR --split dev --variants full cropnerf+
-    python benchmarks/counting_accuracy.py --cache-dir DIR --sensitivity               # K / subcluster size
+    python benchmarks/counting_accuracy.py --cache-dir /tmp/cropnerf-scenes                 # dev and blender-dev
+    python benchmarks/counting_accuracy.py --cache-dir DIR --splits test                    # the frozen test split
+    python benchmarks/counting_accuracy.py --cache-dir DIR --sensitivity                    # every parameter +-30 %
+    python benchmarks/counting_accuracy.py --cache-dir DIR --size-scale                     # diameter x 0.5 .. 2
 
-Scenes come from :mod:`cropnerf_ns.synthetic` (cached in ``--cache-dir``; first run renders them).
-Each scene is rendered once with exact masks; the noisy masks of each preset are made from the exact
-ones with the generator's own noise model (``apply_mask_noise``, seeded per scene, view and preset).
-The ground-truth surface clouds stand in for NeRF exports; ``--degradations nerf`` also makes them
-messier the way NeRF exports are: points spread through the surface thickness, uneven density, holes
-on the undersides, crop points leaking onto touching leaves, and floaters.
+Three splits:
 
-Split: ``dev`` scenes were used while designing cropnerf+; ``heldout`` scenes (other seeds, an unseen
-crop kind, other camera paths and lens, denser leaves, bigger clusters) were held out at first, but a few
-were inspected in the last design rounds; ``fresh`` scenes were added after the design was frozen.
+- ``dev``: scenes from :mod:`cropnerf_ns.synthetic` (our generator and noise model: lobed cotton, oblate
+  apples, pears, spheres, trees, several resolutions and camera paths). Looked at while designing.
+- ``blender-dev``: the points-mode cases of ``../shared/data/blender-dev`` (another renderer, other crop
+  meshes, another mask-noise model; the preset is the case's suffix, ``rgb_cotton_42_moderate`` counts as
+  moderate). Looked at while designing.
+- ``test``: the frozen split, generated with seeds and settings that no design decision looked at
+  (:data:`TEST_SPECS`; fixed on 2026-12-14 before its first run). Run it only to report a frozen method;
+  once a decision is taken after looking at it, it has become a dev split and must be replaced.
+
+Generated scenes are rendered once with exact masks (cached in ``--cache-dir``); each preset's noisy
+masks come from the generator's own noise model (``apply_mask_noise``, seeded per scene, view and
+preset). Their ground-truth surface clouds stand in for NeRF exports; ``--degradations nerf`` also makes
+them messier the way NeRF exports are (points through the surface thickness, uneven density, holes on
+the undersides, crop points leaking onto touching leaves, floaters).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from cropnerf_ns.counting import VARIANTS, CountingConfig, count_instances
+from cropnerf_ns.counting import TUNABLE, VARIANTS, CountingConfig, count_instances
 from cropnerf_ns.data import load_scene
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, SceneConfig, apply_mask_noise, generate_scene, read_points
 
-PRESETS = ("clean", "moderate", "severe")
+PRESETS = ("clean", "moderate", "severe", "oversplit")
+BLENDER_DEV = Path(__file__).resolve().parents[2] / "shared" / "data" / "blender-dev"
 
 
 @dataclass(frozen=True)
 class Spec:
+    """A generated scene of a split."""
+
     name: str
     split: str
-    config: SceneConfig = field(default_factory=SceneConfig)
+    config: SceneConfig
 
 
-def scene_specs() -> list[Spec]:
-    """The benchmark's scenes (small renders: 60 views at 320x240)."""
-    dev = [
-        Spec("dev-cotton-11", "dev", SceneConfig(crop="cotton", seed=11)),
-        Spec("dev-cotton-12", "dev", SceneConfig(crop="cotton", seed=12)),
-        Spec("dev-cotton-13", "dev", SceneConfig(crop="cotton", seed=13, max_cluster_size=4)),
-        Spec("dev-apple-11", "dev", SceneConfig(crop="apple", seed=11)),
-        Spec("dev-pear-11", "dev", SceneConfig(crop="pear", seed=11)),
-        Spec("dev-apple-tree-11", "dev", SceneConfig(crop="apple", plant="tree", seed=11)),
-    ]
-    held = [
-        Spec("held-cotton-21", "heldout", SceneConfig(crop="cotton", seed=21)),
-        Spec("held-cotton-22", "heldout", SceneConfig(crop="cotton", seed=22)),
-        Spec("held-cotton-23", "heldout", SceneConfig(crop="cotton", seed=23, leaf_density=2.0)),
-        Spec("held-cotton-24", "heldout", SceneConfig(crop="cotton", seed=24, camera_path="hemisphere",
-                                                    camera_model="OPENCV")),
-        Spec("held-cotton-25", "heldout", SceneConfig(crop="cotton", seed=25, max_cluster_size=5,
-                                                    clustered_fraction=0.8)),
-        Spec("held-apple-21", "heldout", SceneConfig(crop="apple", seed=21)),
-        Spec("held-pear-21", "heldout", SceneConfig(crop="pear", seed=21)),
-        Spec("held-pear-22", "heldout", SceneConfig(crop="pear", seed=22, camera_path="ring")),
-        Spec("held-generic-21", "heldout", SceneConfig(crop="generic", seed=21, num_instances=30)),
-        Spec("held-pear-tree-21", "heldout", SceneConfig(crop="pear", plant="tree", seed=21)),
-        Spec("held-apple-tree-21", "heldout", SceneConfig(crop="apple", plant="tree", seed=21, leaf_density=1.5)),
-    ]
-    fresh = [  # added last, never looked at while designing: the unbiased held-out figure
-        Spec("fresh-cotton-31", "fresh", SceneConfig(crop="cotton", seed=31)),
-        Spec("fresh-cotton-32", "fresh", SceneConfig(crop="cotton", seed=32, leaf_density=1.5)),
-        Spec("fresh-apple-31", "fresh", SceneConfig(crop="apple", seed=31, max_cluster_size=4)),
-        Spec("fresh-pear-31", "fresh", SceneConfig(crop="pear", seed=31)),
-        Spec("fresh-generic-31", "fresh", SceneConfig(crop="generic", seed=31, camera_path="ring")),
-        Spec("fresh-apple-tree-31", "fresh", SceneConfig(crop="apple", plant="tree", seed=31)),
-    ]
-    return dev + held + fresh
+DEV_SPECS = (
+    Spec("dev-cotton-11", "dev", SceneConfig(crop="cotton", seed=11)),
+    Spec("dev-cotton-12", "dev", SceneConfig(crop="cotton", seed=12, width=480, height=360, num_views=90)),
+    Spec("dev-cotton-13", "dev", SceneConfig(crop="cotton", seed=13, max_cluster_size=4, leaf_density=1.5)),
+    Spec("dev-apple-11", "dev", SceneConfig(crop="apple", seed=11)),
+    Spec("dev-pear-11", "dev", SceneConfig(crop="pear", seed=11, camera_path="ring")),
+    Spec("dev-generic-11", "dev", SceneConfig(crop="generic", seed=11, num_instances=30, camera_path="hemisphere")),
+    Spec("dev-apple-tree-11", "dev", SceneConfig(crop="apple", plant="tree", seed=11)),
+)
+TEST_SPECS = (
+    Spec("test-cotton-901", "test", SceneConfig(crop="cotton", seed=901, width=480, height=360, num_views=90)),
+    Spec("test-cotton-902", "test", SceneConfig(crop="cotton", seed=902, max_cluster_size=4, clustered_fraction=0.7)),
+    Spec("test-cotton-903", "test", SceneConfig(crop="cotton", seed=903, width=960, height=720, num_views=40)),
+    Spec("test-apple-901", "test", SceneConfig(crop="apple", seed=901, width=480, height=360, num_views=90)),
+    Spec("test-pear-901", "test", SceneConfig(crop="pear", seed=901, leaf_density=1.5)),
+    Spec("test-generic-901", "test", SceneConfig(crop="generic", crop_shape="lobed", seed=901, camera_model="OPENCV")),
+    Spec("test-pear-tree-901", "test", SceneConfig(crop="pear", plant="tree", seed=901)),
+    Spec("test-apple-tree-901", "test", SceneConfig(crop="apple", plant="tree", seed=901, width=480, height=360,
+                                                    num_views=90)),
+)
+SENSITIVITY_CASES = ("dev-cotton-11", "dev-pear-11", "cotton_61_moderate", "pear_81_moderate")
+"""Scenes of the sensitivity and size-scale sweeps (moderate masks)."""
+
+
+@dataclass
+class Case:
+    """One scene ready to count: its clouds, cameras, masks per preset and the truth."""
+
+    name: str
+    split: str
+    truth: int
+    crop: np.ndarray
+    env: np.ndarray
+    cameras: list
+    masks: dict
+    scale: float
+
+
+def blender_cases() -> list[tuple[str, str]]:
+    """(name, preset) of every points-mode case in ``../shared/data/blender-dev``."""
+    if not BLENDER_DEV.is_dir():
+        return []
+    out = []
+    for folder in sorted(p for p in BLENDER_DEV.iterdir() if (p / "crop.ply").is_file()):
+        preset = next((p for p in PRESETS if folder.name.endswith(p)), "moderate")
+        out.append((folder.name, preset))
+    return out
+
+
+def load_blender(name: str) -> Case:
+    folder = BLENDER_DEV / name
+    scene = load_scene(folder)
+    views = scene.masked_views
+    preset = next((p for p in PRESETS if name.endswith(p)), "moderate")
+    poses = np.stack([v.camera.camera_to_world for v in scene.views])
+    return Case(
+        name=name, split="blender-dev", truth=json.loads((folder / "gt.json").read_text())["count"],
+        crop=np.asarray(o3d.io.read_point_cloud(str(folder / "crop.ply")).points),
+        env=np.asarray(o3d.io.read_point_cloud(str(folder / "env.ply")).points),
+        cameras=[v.camera for v in views], masks={preset: [v.load_mask for v in views]},
+        scale=normalisation_scale(poses, scene.metadata),
+    )
 
 
 def ensure_scene(cache: Path, spec: Spec) -> Path:
@@ -87,168 +127,194 @@ def ensure_scene(cache: Path, spec: Spec) -> Path:
     return root
 
 
-@dataclass
-class LoadedScene:
-    truth: int
-    crop: np.ndarray
-    crop_instance: np.ndarray
-    env: np.ndarray
-    env_instance: np.ndarray
-    cameras: list
-    exact_masks: list
-    scale: float
-    seed: int
-
-
-def load(root: Path, seed: int) -> LoadedScene:
+def load_generated(cache: Path, spec: Spec, presets: tuple[str, ...], degradation: str) -> Case:
+    root = ensure_scene(cache, spec)
     scene = load_scene(root)
     crop, crop_inst = read_points(root / "ground_truth" / "crop_points.ply")
     env, env_inst = read_points(root / "ground_truth" / "scene_points.ply")
     exact = [np.asarray(Image.open(root / "ground_truth" / "instances" / v.image_path.name), dtype=np.int32)
              for v in scene.views]
+    masks = {
+        p: exact if p == "clean" else [
+            apply_mask_noise(m, MASK_NOISE_PRESETS[p], np.random.default_rng([spec.config.seed, j, k + 1]))
+            for j, m in enumerate(exact)
+        ]
+        for k, p in enumerate(PRESETS) if p in presets
+    }
+    if degradation == "nerf":
+        crop, env = nerf_like(crop, crop_inst, env, env_inst, spec.config.seed)
     poses = np.stack([v.camera.camera_to_world for v in scene.views])
-    return LoadedScene(
-        truth=json.loads((root / "ground_truth.json").read_text())["count"],
-        crop=crop, crop_instance=crop_inst, env=env, env_instance=env_inst,
-        cameras=[v.camera for v in scene.views], exact_masks=exact,
-        scale=normalisation_scale(poses, scene.metadata), seed=seed,
+    return Case(
+        name=spec.name, split=spec.split, truth=json.loads((root / "ground_truth.json").read_text())["count"],
+        crop=crop, env=env, cameras=[v.camera for v in scene.views], masks=masks,
+        scale=normalisation_scale(poses, scene.metadata),
     )
 
 
-def noisy_masks(scene: LoadedScene, preset: str) -> list[np.ndarray]:
-    if preset == "clean":
-        return scene.exact_masks
-    level = PRESETS.index(preset) if preset in PRESETS else 9
-    return [
-        apply_mask_noise(m, MASK_NOISE_PRESETS[preset], np.random.default_rng([scene.seed, j, level]))
-        for j, m in enumerate(scene.exact_masks)
-    ]
-
-
-def nerf_like(scene: LoadedScene, spacing: float = 0.004) -> tuple[np.ndarray, np.ndarray]:
+def nerf_like(
+    crop: np.ndarray, inst: np.ndarray, env: np.ndarray, env_inst: np.ndarray, seed: int, spacing: float = 0.004
+) -> tuple[np.ndarray, np.ndarray]:
     """Crop and environment clouds degraded the way NeRF exports are (seeded by the scene)."""
-    rng = np.random.default_rng([scene.seed, 777])
-    crop, inst, env = scene.crop, scene.crop_instance, scene.env
-    # uneven density: smooth keep-probability between 0.35 and 1 over the plant
+    rng = np.random.default_rng([seed, 777])
     u = rng.normal(size=3)
     u /= np.linalg.norm(u)
     phase = rng.uniform(0, 2 * np.pi)
-    keep_p = 0.35 + 0.65 * (0.5 + 0.5 * np.sin(2 * np.pi * (crop @ u) / 0.25 + phase))
-    # holes where views are rare: the undersides of the crops lose most points
+    keep_p = 0.35 + 0.65 * (0.5 + 0.5 * np.sin(2 * np.pi * (crop @ u) / 0.25 + phase))  # uneven density
     centres = np.zeros((inst.max() + 1, 3))
     np.add.at(centres, inst, crop)
     centres /= np.maximum(np.bincount(inst, minlength=len(centres)), 1)[:, None]
     rel = crop - centres[inst]
-    radius = np.linalg.norm(rel, axis=1).mean()
-    underside = rel[:, 2] < -0.5 * radius
-    keep_p = np.where(underside, 0.25 * keep_p, keep_p)
+    underside = rel[:, 2] < -0.5 * np.linalg.norm(rel, axis=1).mean()
+    keep_p = np.where(underside, 0.25 * keep_p, keep_p)  # holes where views are rare
     crop = crop[rng.random(len(crop)) < keep_p]
-    # leaks: non-crop points touching a crop are often taken as crop
-    non_crop = env[scene.env_instance == 0]
+    non_crop = env[env_inst == 0]
     dist, _ = cKDTree(crop).query(non_crop, distance_upper_bound=2.5 * spacing)
-    leaks = non_crop[(dist < np.inf) & (rng.random(len(non_crop)) < 0.4)]
-    # floaters: scattered points and small clumps in the crop's bounding box
+    leaks = non_crop[(dist < np.inf) & (rng.random(len(non_crop)) < 0.4)]  # crop leaking onto touching leaves
     lo, hi = crop.min(axis=0), crop.max(axis=0)
     scattered = rng.uniform(lo, hi, (len(crop) // 200, 3))
     clumps = rng.uniform(lo, hi, (8, 1, 3)) + rng.normal(scale=1.5 * spacing, size=(8, 20, 3))
     crop = np.concatenate([crop, leaks, scattered, clumps.reshape(-1, 3)])
-    # thickness: points spread through the surface
-    crop = crop + rng.normal(scale=0.6 * spacing, size=crop.shape)
+    crop = crop + rng.normal(scale=0.6 * spacing, size=crop.shape)  # thickness
     env = env + rng.normal(scale=0.6 * spacing, size=env.shape)
-    env_lo, env_hi = env.min(axis=0), env.max(axis=0)
-    env = np.concatenate([env, rng.uniform(env_lo, env_hi, (len(env) // 500, 3)), crop])
+    env = np.concatenate([env, rng.uniform(env.min(axis=0), env.max(axis=0), (len(env) // 500, 3)), crop])
     return crop, env
 
 
-def run_scene(task: tuple) -> list[dict]:
-    """All (preset, degradation, config) counts of one scene."""
-    cache, spec, presets, degradations, configs = task
-    scene = load(ensure_scene(Path(cache), spec), spec.config.seed)
+def run_case(task: tuple) -> list[dict]:
+    """Every (preset, config) count of one case; configs are (name, CountingConfig, diameter factor or None)."""
+    cache, kind, spec, presets, degradation, configs = task
+    case = load_blender(spec) if kind == "blender" else load_generated(Path(cache), spec, presets, degradation)
     rows = []
-    for degradation in degradations:
-        crop, env = (scene.crop, scene.env) if degradation == "none" else nerf_like(scene)
-        for preset in presets:
-            masks = noisy_masks(scene, preset)
-            for name, config in configs:
-                start = time.perf_counter()
-                result = count_instances(crop, env, scene.cameras, masks, config, scene.scale)
-                rows.append(dict(scene=spec.name, split=spec.split, preset=preset, degradation=degradation,
-                                 config=name, truth=scene.truth, count=result.count,
-                                 seconds=time.perf_counter() - start))
+    for preset, masks in case.masks.items():
+        estimated = None
+        for name, config, factor in configs:
+            if factor is not None:
+                if estimated is None:
+                    estimated = count_instances(case.crop, case.env, case.cameras, masks, config, case.scale)
+                config = replace(config, instance_diameter=factor * estimated.instance_diameter)
+            start = time.perf_counter()
+            result = count_instances(case.crop, case.env, case.cameras, masks, config, case.scale)
+            rows.append(dict(scene=case.name, split=case.split, preset=preset, degradation=degradation,
+                             config=name, truth=case.truth, count=result.count,
+                             diameter=result.instance_diameter, seconds=time.perf_counter() - start))
     return rows
 
 
-def summarise(rows: list[dict], key: str) -> dict:
-    """MAPE %, RMSE and mean signed error % grouped by (split, degradation, preset, config)."""
+def summarise(rows: list[dict]) -> dict:
+    """MAPE %, RMSE, mean signed error % and n, grouped by (split, degradation, preset, config)."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["split"], r["degradation"], r["preset"], r[key]), []).append(r)
+        groups.setdefault((r["split"], r["degradation"], r["preset"], r["config"]), []).append(r)
     out = {}
-    for k, rs in groups.items():
+    for key, rs in groups.items():
         t = np.array([r["truth"] for r in rs], float)
         c = np.array([r["count"] for r in rs], float)
-        out[k] = (100 * np.mean(np.abs(c - t) / t), float(np.sqrt(np.mean((c - t) ** 2))),
-                  100 * np.mean((c - t) / t), len(rs))
+        out[key] = (100 * np.mean(np.abs(c - t) / t), float(np.sqrt(np.mean((c - t) ** 2))),
+                    100 * np.mean((c - t) / t), len(rs))
     return out
 
 
-def print_table(rows: list[dict], names: list[str], presets, degradations, title: str) -> None:
-    stats = summarise(rows, "config")
-    for split in ("dev", "heldout", "fresh"):
-        for degradation in degradations:
-            n = max((v[3] for k, v in stats.items() if k[0] == split and k[1] == degradation), default=0)
-            if not n:
+def table(rows: list[dict], names: list[str]) -> str:
+    """Markdown tables: MAPE % (RMSE) [bias %] per split and degradation, a row per config."""
+    stats = summarise(rows)
+    lines = []
+    for split in ("dev", "blender-dev", "test"):
+        for degradation in ("none", "nerf"):
+            cells = {k: v for k, v in stats.items() if k[0] == split and k[1] == degradation}
+            if not cells:
                 continue
-            print(f"\n{title} | {split} scenes (n={n}) | clouds: {degradation} | MAPE % (RMSE) [bias %]")
-            print(f"{'':<14}" + "".join(f"{p:>24}" for p in presets))
+            presets = [p for p in PRESETS if any(k[2] == p for k in cells)]
+            n = {p: max(v[3] for k, v in cells.items() if k[2] == p) for p in presets}
+            lines += ["", f"**{split}** scenes, clouds: {'ground-truth surfaces' if degradation == 'none' else 'NeRF-like'}"
+                      " | MAPE % (RMSE) [bias %]", "",
+                      "| config | " + " | ".join(f"{p} (n={n[p]})" for p in presets) + " |",
+                      "|---|" + "---|" * len(presets)]
             for name in names:
-                cells = []
-                for p in presets:
-                    v = stats.get((split, degradation, p, name))
-                    cells.append(f"{v[0]:6.1f} ({v[1]:5.1f}) [{v[2]:+6.1f}]" if v else "")
-                print(f"{name:<14}" + "".join(f"{c:>24}" for c in cells))
+                row = [f"{v[0]:.1f} ({v[1]:.1f}) [{v[2]:+.1f}]" if (v := cells.get((split, degradation, p, name)))
+                       else "" for p in presets]
+                lines.append(f"| {name} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def sweep_table(rows: list[dict], names: list[str]) -> str:
+    """Per config: mean and largest count change % against ``cropnerf+`` (the default), over the sweep's cases."""
+    base = {(r["scene"], r["preset"]): r["count"] for r in rows if r["config"] == "cropnerf+"}
+    lines = ["| config | mean change % | largest change % | MAPE % |", "|---|---|---|---|"]
+    for name in names:
+        rs = [r for r in rows if r["config"] == name]
+        change = [100 * (r["count"] - base[(r["scene"], r["preset"])]) / max(base[(r["scene"], r["preset"])], 1)
+                  for r in rs]
+        mape = 100 * np.mean([abs(r["count"] - r["truth"]) / r["truth"] for r in rs])
+        worst = max(change, key=abs)
+        lines.append(f"| {name} | {np.mean(np.abs(change)):.1f} | {worst:+.1f} | {mape:.1f} |")
+    return "\n".join(lines)
+
+
+def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
+    """``sensitivity``: each numeric parameter at 0.7 and 1.3 times its default; ``size``: the estimated
+    diameter replaced by 0.5 .. 2 times itself."""
+    default = CountingConfig()
+    configs = [("cropnerf+", default, None)]
+    if kind == "size":
+        return configs + [(f"diameter x{f}", default, f) for f in (0.5, 0.7, 1.4, 2.0)]
+    for name in TUNABLE:
+        value = getattr(default, name)
+        for f in (0.7, 1.3):
+            moved = type(value)(round(value * f)) if isinstance(value, int) else value * f
+            if name in ("size_min_coverage", "size_max_blocked", "min_support", "min_ownership", "min_seen_area"):
+                moved = min(moved, 1.0)
+            configs.append((f"{name} x{f}", replace(default, **{name: moved}), None))
+    return configs
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "cropnerf_ns" / "scenes")
-    parser.add_argument("--split", choices=("dev", "heldout", "fresh", "all"), default="all")
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
-    parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(MASK_NOISE_PRESETS))
-    parser.add_argument("--degradations", nargs="+", default=["none", "nerf"], choices=("none", "nerf"))
-    parser.add_argument("--scenes", nargs="*", help="only these scene names")
-    parser.add_argument("--sensitivity", action="store_true",
-                        help="K 4..15 for the paper method and subcluster_size for cropnerf+ (moderate masks)")
+    parser.add_argument("--splits", nargs="+", default=["dev", "blender-dev"], choices=("dev", "blender-dev", "test"))
+    parser.add_argument("--variants", nargs="+", default=["cropnerf+", "full", "baseline"], choices=VARIANTS)
+    parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    parser.add_argument("--degradations", nargs="+", default=["none"], choices=("none", "nerf"))
+    parser.add_argument("--scenes", nargs="*", help="only these scene or case names")
+    sweep = parser.add_mutually_exclusive_group()
+    sweep.add_argument("--sensitivity", action="store_true", help="each parameter at 0.7 and 1.3 x its default")
+    sweep.add_argument("--size-scale", action="store_true", help="the estimated diameter x 0.5, 0.7, 1.4, 2")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--output", type=Path, help="also write the tables (markdown) to this file")
     parser.add_argument("--json", type=Path, help="also write every count to this file")
     args = parser.parse_args()
 
-    specs = [s for s in scene_specs() if args.split in ("all", s.split) and (not args.scenes or s.name in args.scenes)]
-    if args.sensitivity:
-        configs = [(f"full K={k}", CountingConfig(variant="full", num_subclusters=k)) for k in (4, 6, 8, 10, 12, 15)]
-        configs += [(f"+ size={s}", CountingConfig(subcluster_size=s)) for s in (0.35, 0.5, 0.7)]
-        presets, degradations = ["moderate"], ["none"]
+    if args.sensitivity or args.size_scale:
+        configs = sweep_configs("size" if args.size_scale else "sensitivity")
+        names = args.scenes or list(SENSITIVITY_CASES)
+        presets, degradations = ("moderate",), ["none"]
     else:
-        configs = [(v, CountingConfig(variant=v)) for v in args.variants]
-        presets, degradations = args.presets, args.degradations
+        configs = [(v, CountingConfig(variant=v), None) for v in args.variants]
+        names = args.scenes
+        presets, degradations = tuple(args.presets), args.degradations
+    specs = [s for s in DEV_SPECS + TEST_SPECS if (s.split in args.splits or args.scenes) and (not names or s.name in names)]
+    blender = [n for n, p in blender_cases() if ("blender-dev" in args.splits or args.scenes)
+               and (not names or n in names) and p in presets]
     start = time.perf_counter()
     for spec in specs:  # render missing scenes first, one at a time (rendering uses both cores)
         ensure_scene(args.cache_dir, spec)
-    tasks = [(str(args.cache_dir), spec, presets, degradations, configs) for spec in specs]
+    tasks = [(str(args.cache_dir), "generated", s, presets, d, configs) for s in specs for d in degradations]
+    tasks += [(str(args.cache_dir), "blender", n, presets, "none", configs) for n in blender]
     rows: list[dict] = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for part in pool.map(run_scene, tasks):
+        for part in pool.map(run_case, tasks):
             rows.extend(part)
-    names = [n for n, _ in configs]
-    print_table(rows, names, presets, degradations, "Counting accuracy")
-    if args.sensitivity:
-        print("\nCounts per scene (truth: counts by config)")
-        for spec in specs:
-            rs = [r for r in rows if r["scene"] == spec.name]
-            print(f"{spec.name:<22} {rs[0]['truth']:4d}: " + " ".join(f"{r['config']}={r['count']}" for r in rs))
-    per_run = np.mean([r["seconds"] for r in rows])
-    print(f"\n{len(rows)} counts over {len(specs)} scenes in {time.perf_counter() - start:.0f} s "
-          f"(mean {per_run:.2f} s per count)")
+            for r in part:
+                print(f"{r['split']:12s} {r['scene']:24s} {r['preset']:9s} {r['config']:28s} "
+                      f"truth {r['truth']:4d} count {r['count']:4d}", flush=True)
+    config_names = [n for n, _, _ in configs]
+    text = sweep_table(rows, config_names) if (args.sensitivity or args.size_scale) else table(rows, config_names)
+    footer = (f"\n\n{len(rows)} counts over {len(specs) + len(blender)} scenes in {time.perf_counter() - start:.0f} s "
+              f"(mean {np.mean([r['seconds'] for r in rows]):.1f} s per count)")
+    print(text + footer)
+    if args.output:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        command = " ".join(["python", "benchmarks/counting_accuracy.py", *sys.argv[1:]])
+        args.output.write_text(f"`{command}`\n{text}{footer}\n")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 

@@ -85,8 +85,8 @@ def _evidence(crop, env, cams, masks, groups=None):
     rows = []
     for cam, mask in zip(cams, masks):
         cfg = CountingConfig()
-        view = rasterise_view(cam, mask, clouds, cfg.raster_cell, cfg.footprint, cfg.depth_tolerance)
-        rows.append(subcluster_areas(view, clouds.num_subclusters, cfg.boundary_px / view.grid.cell))
+        view = rasterise_view(cam, mask, clouds, cfg)
+        rows.append(subcluster_areas(view, clouds.num_subclusters, cfg.boundary_px))
     projected = np.array([r[0] for r in rows])
     visible = np.array([r[1] for r in rows])
     return projected, visible, np.array([r[3] for r in rows])

@@ -3,7 +3,7 @@
 Entry point: :func:`count_instances`; ``ns-cropcount`` (:mod:`cropnerf_ns.cli.cropcount`) runs it on a scene folder.
 """
 
-from cropnerf_ns.counting.config import PAPER_VARIANTS, VARIANTS, CountingConfig, Variant
+from cropnerf_ns.counting.config import PAPER_VARIANTS, TUNABLE, VARIANTS, CountingConfig, Variant
 from cropnerf_ns.counting.pipeline import (
     CountingError,
     CountingResult,
@@ -15,6 +15,7 @@ from cropnerf_ns.counting.pipeline import (
 
 __all__ = [
     "PAPER_VARIANTS",
+    "TUNABLE",
     "VARIANTS",
     "CountingConfig",
     "CountingError",

@@ -1,15 +1,16 @@
-"""Parameters of the counting module, in scale-free units.
+"""Parameters of the counting module: every value that can change a count, with its unit and reason.
 
-Every length is either in nerfstudio's normalised frame (poses centred and
-scaled to the unit cube, see :mod:`cropnerf_ns.data.normalisation`), in
-multiples of the crop cloud's point spacing, or a fraction of the instance
-diameter estimated from the masks; so the same values serve a cotton plant
-at 1 m and an apple tree at 3 m.
+Every length is scale-free: in nerfstudio's normalised frame (poses centred
+and scaled to the unit cube, see :mod:`cropnerf_ns.data.normalisation`), in
+multiples of the crop cloud's point spacing, in image pixels, or a multiple of
+the instance diameter estimated from the masks; so the same values serve a
+cotton plant at 1 m and an apple tree at 3 m. ``ns-cropcount`` records them
+all in ``count.json``.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Literal, get_args
 
 Variant = Literal["baseline", "visibility", "consistency", "both", "full", "cropnerf+"]
@@ -30,53 +31,108 @@ VARIANTS: tuple[str, ...] = get_args(Variant)
 PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 """The variants of the paper's ablation table; they use ``num_subclusters`` (K)."""
 
+_FRACTIONS = ("size_min_coverage", "size_max_blocked", "min_support", "min_ownership", "min_seen_area")
+_NON_NEGATIVE = ("depth_tolerance", "boundary_px")
+_AT_LEAST_ONE = ("dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width")
+
 
 @dataclass(frozen=True)
 class CountingConfig:
-    """Counting parameters (lengths scale-free: normalised units, point spacings or instance diameters)."""
+    """Counting parameters (scale-free: normalised units, point spacings, pixels or instance diameters)."""
 
     variant: Variant = "cropnerf+"
     """Merge method; ``full`` is the paper as published, ``cropnerf+`` the default."""
+    seed: int = 0
+    """Seed of k-means and of the label-propagation order."""
+
+    # Partition (all variants).
     dbscan_eps: float = 0.02
     """DBSCAN neighbourhood radius for superclusters, normalised units (paper: 0.02)."""
     dbscan_min_points: int = 30
     """DBSCAN core-point threshold (paper: 30); points of no cluster are outliers."""
     num_subclusters: int = 10
     """K: k-means subclusters per supercluster for the paper variants (paper: 10)."""
-    subcluster_size: float = 0.5
-    """cropnerf+: subcluster side as a fraction of the estimated instance diameter (replaces K: a side of s
-    diameters cuts a crop's surface into about pi / s^2 subclusters, so 0.5 is about 13 per instance)."""
+
+    # Rasters (all variants).
     raster_cell: float = 1.5
-    """Raster cell side in crop point spacings at the view's median crop depth (at least 1 pixel and 1/640 of
-    the image width)."""
+    """Raster cell side in crop point spacings at the view's median crop depth (at least 1 pixel): a cell then
+    holds about two points, so a sampled surface covers the raster without holes."""
+    max_raster_width: int = 640
+    """Most raster cells across an image: finer only costs time (a crop is still 15 to 30 cells across)."""
     footprint: float = 1.25
-    """Radius of each point's disk in the raster, in point spacings (fills the holes between points)."""
+    """Radius of each point's disk in the z-buffers, in point spacings (fills the holes between points)."""
     depth_tolerance: float = 2.0
-    """A crop point is visible when no environment surface is nearer by more than this many spacings."""
+    """A crop point is visible when no environment surface is nearer by more than this many spacings (the
+    jitter of a surface sampled twice, once in each cloud)."""
+
+    # cropnerf+: instance size.
+    instance_diameter: float | None = None
+    """A known crop diameter in the clouds' units (e.g. metres) instead of the estimate from the masks; None
+    (the default) estimates it, so no crop needs it."""
+    size_views: int = 64
+    """Masked views (evenly spread) whose mask regions are measured for the instance diameter: 64 views give
+    hundreds of regions, enough for a steady median even when most are occluded or merged."""
     boundary_px: float = 3.0
     """Mask boundary error tolerated when sizing mask regions, in pixels: visible crop within this distance of a
     region counts to it (real segmenters erode or dilate boundaries by 1 to 3 pixels at any footprint)."""
-    seed: int = 0
-    """Seed of k-means and of the label-propagation order."""
+    size_min_coverage: float = 0.3
+    """A region sizes an instance only if at least this share of its mask lies on visible crop (the cloud
+    explains it; stray blobs on leaves do not)."""
+    size_max_blocked: float = 0.35
+    """... and at most this share of its rim may hide more of it (a leaf or a nearer crop in front)."""
+    size_min_samples: int = 10
+    """Fewest such regions for a size estimate; with fewer, occluded regions are measured too."""
+
+    # cropnerf+: partition and merge, in instance diameters d.
+    min_points_fraction: float = 0.25
+    """DBSCAN's min_points is at most this share of the points a surface puts within eps (sparse clouds)."""
+    regroup: float = 0.3
+    """Superclusters closer than this many d share one (a holed cloud must not split an instance across
+    superclusters, which are never merged)."""
+    subcluster_size: float = 0.5
+    """Subcluster side in d (replaces K: a side of s diameters cuts a crop's surface into about pi / s^2
+    subclusters, so 0.5 is about 13 per instance)."""
+    trusted_region: float = 1.1
+    """A mask region up to this many d across is trusted to hold one instance (a region of two merged crops
+    is about 1.4 d)."""
+    agreement_power: float = 4.0
+    """A larger region's same-label vote is scaled by ``(trusted_region d / D)^agreement_power`` (two merged
+    crops then vote a third)."""
+    max_span: float = 1.6
+    """The subcluster centroids of one instance lie within this many d (two touching crops span about 2 d)."""
+    adjacency: float = 1.5
+    """Communities are adjacent when subcluster centroids of both lie within this many subcluster sides."""
+    min_support: float = 0.25
+    """A community whose visible area lies on crop masks less than this share is not a crop (floaters, leaks)."""
+    min_ownership: float = 0.5
+    """An instance covers, in some view, at least this share of the crop seen under its mask region."""
+    min_seen_area: float = 0.2
+    """... and shows there at least this share of the area of an instance of diameter d."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; use one of {', '.join(VARIANTS)}")
-        positive = {
-            "dbscan_eps": self.dbscan_eps,
-            "subcluster_size": self.subcluster_size,
-            "raster_cell": self.raster_cell,
-            "footprint": self.footprint,
-        }
-        for name, value in positive.items():
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        for name in ("depth_tolerance", "boundary_px"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.dbscan_min_points < 1 or self.num_subclusters < 1:
-            raise ValueError("dbscan_min_points and num_subclusters must be >= 1")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("variant", "seed") or value is None:
+                continue
+            if f.name in _AT_LEAST_ONE:
+                ok, rule = value >= 1, ">= 1"
+            elif f.name in _NON_NEGATIVE:
+                ok, rule = value >= 0, ">= 0"
+            elif f.name in _FRACTIONS:
+                ok, rule = 0 <= value <= 1, "within 0-1"
+            else:
+                ok, rule = value > 0, "> 0"
+            if not ok:
+                raise ValueError(f"{f.name} must be {rule}, got {value}")
 
     def to_dict(self) -> dict:
         """The parameters as a JSON-ready dict."""
         return asdict(self)
+
+
+TUNABLE: tuple[str, ...] = tuple(
+    f.name for f in fields(CountingConfig) if f.name not in ("variant", "seed", "num_subclusters", "instance_diameter")
+)
+"""The numeric parameters of ``cropnerf+`` (the sensitivity sweep moves each of them)."""

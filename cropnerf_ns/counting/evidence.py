@@ -22,14 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from cropnerf_ns.counting.config import CountingConfig
 from cropnerf_ns.counting.partition import voxel_index
 from cropnerf_ns.counting.raster import MAX_FOOTPRINT_CELLS, Grid, depth_buffer, own_cells, project, splat
 from cropnerf_ns.data.cameras import Camera
-
-
-MAX_RASTER_WIDTH = 640
-"""Raster cells across the image at most: finer than this only costs time (a crop is then still 15 to 30
-cells across in a phone or DSLR photo of a plant or tree)."""
 
 
 @dataclass(frozen=True)
@@ -72,13 +68,12 @@ class ViewRaster:
     """World side of a cell at the view's median crop depth."""
 
 
-def rasterise_view(
-    camera: Camera, mask: np.ndarray, clouds: Clouds, raster_cell: float, footprint: float, depth_tolerance: float
-) -> ViewRaster | None:
+def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: CountingConfig) -> ViewRaster | None:
     """Rasterise one view; None when no crop point falls in it.
 
-    ``raster_cell`` is the cell side in crop spacings at the median crop depth,
-    ``footprint`` the footprint radius in spacings, ``depth_tolerance`` in spacings.
+    ``config`` gives the cell side (``raster_cell`` crop spacings at the median
+    crop depth, at most ``max_raster_width`` cells across), the footprint radius
+    and the depth tolerance (in spacings).
     Areas count the cells the points fall in; the footprints only fill the
     z-buffers (crop and environment), so that a sampled surface hides what lies
     behind it without inflating any silhouette.
@@ -94,9 +89,11 @@ def rasterise_view(
     focal = 0.5 * (camera.fx + camera.fy)
     median_depth = float(np.median(depth))
     grid = Grid.for_camera(
-        camera, max(raster_cell * clouds.crop_spacing * focal / median_depth, camera.width / MAX_RASTER_WIDTH)
+        camera,
+        max(config.raster_cell * clouds.crop_spacing * focal / median_depth, camera.width / config.max_raster_width),
     )
-    tol = depth_tolerance * max(clouds.crop_spacing, clouds.env_spacing)
+    tol = config.depth_tolerance * max(clouds.crop_spacing, clouds.env_spacing)
+    footprint = config.footprint
 
     own = own_cells(grid, uv)
     own_z = depth_buffer(grid, own, depth)
@@ -274,10 +271,10 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     return out
 
 
-def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_cells: float) -> tuple[np.ndarray, ...]:
+def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_px: float) -> tuple[np.ndarray, ...]:
     """One view's row of :class:`Evidence`: ``(projected, visible, label, label_area, region_area, region_diameter)``.
 
-    ``boundary_cells``: the mask boundary error tolerated when sizing regions (:func:`mask_regions`).
+    ``boundary_px``: the mask boundary error tolerated when sizing regions (:func:`mask_regions`).
     """
     cells = np.flatnonzero(view.visible)
     owner = view.owner[cells]
@@ -297,21 +294,21 @@ def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_cells: flo
         last = np.flatnonzero(np.r_[subs[1:] != subs[:-1], True])
         label[subs[last]] = labs[last]
         label_area[subs[last]] = counts[last]
-        diameters, _ = mask_regions(view, boundary_cells)
+        diameters, _ = mask_regions(view, boundary_px)
         region[subs[last]] = np.nan_to_num(diameters[labs[last]])
         region_area[subs[last]] = np.bincount(labels[fg], minlength=span)[labs[last]]
     return view.projected, visible, label, label_area, region_area, region
 
 
 def mask_regions(
-    view: ViewRaster, boundary_cells: float, min_coverage: float = 0.3, max_blocked: float = 0.35
+    view: ViewRaster, boundary_px: float, min_coverage: float = 0.3, max_blocked: float = 0.35
 ) -> tuple[np.ndarray, np.ndarray]:
     """World equivalent diameter of the crop each mask label of the view holds, and whether it is a clean measure.
 
     Returns ``(diameter, usable)``, indexed by label (NaN where no crop is seen
     under a label). A label's area is not its mask area but the visible crop
     cells it explains: those under it, plus the unlabelled visible crop cells
-    within ``boundary_cells`` of it (given to the nearest label). A dilated
+    within ``boundary_px`` pixels of it (given to the nearest label). A dilated
     mask then adds no area beyond the crop, and an eroded one loses none, so a
     segmenter's boundary error of a few pixels does not bias the size, at any
     footprint. The angular diameter ``a = 2 sqrt(area / pi) / f`` at the
@@ -331,7 +328,7 @@ def mask_regions(
     explained = covered.copy()
     if span > 1:
         gap, (rows, cols) = ndimage.distance_transform_edt(lab2d == 0, return_indices=True)
-        near = (view.visible.reshape(lab2d.shape) & (lab2d == 0) & (gap <= boundary_cells)).ravel()
+        near = (view.visible.reshape(lab2d.shape) & (lab2d == 0) & (gap <= boundary_px / view.grid.cell)).ravel()
         explained += np.bincount(lab2d[rows, cols].ravel()[near], minlength=span)
     border = np.unique(np.r_[lab2d[0], lab2d[-1], lab2d[:, 0], lab2d[:, -1]])
     vis = view.visible & (labels > 0)

@@ -12,20 +12,20 @@ k-means subclusters. ``cropnerf+`` (the default) changes five things, each
 scale-free and with no per-crop parameter:
 
 1. *Instance size from the data*: the diameter ``d`` of a crop is estimated
-   from the masks (area of each unoccluded mask instance the crop cloud
-   explains, at the depth of the crop under it; 40th percentile over views
-   and instances). Subclusters
+   from the visible crop each unoccluded mask region holds, at the depth of
+   that crop, reduced so that neither fragments nor merged masks move it far
+   (:mod:`cropnerf_ns.counting.size`). Subclusters
    are about ``subcluster_size * d`` across (k-means started from the occupied
    voxels of that side), so their number follows the supercluster's extent
    instead of a fixed K that caps the count of chained clusters.
 2. *Votes by real visibility*: a view votes on a pair only with labels that
    hold a majority of each subcluster's visible area, weighted by both
    reliabilities (``r = v c``); a same-label vote counts less when the mask
-   region is larger than one instance (``(1.1 d / D)^4``: merged masks), a
+   region is larger than one instance (``(trusted_region d / D)^agreement_power``: merged masks), a
    different-label vote counts fully.
 3. *Correlation clustering*: greedy additive edge contraction of the signed
    graph (instead of label propagation, which stops in local optima), never
-   joining subclusters more than ``1.6 d`` apart (two touching crops are about
+   joining subclusters more than ``max_span d`` apart (two touching crops are about
    ``2 d`` across).
 4. *Mask support*: communities seen mostly off the masks (floaters, leaks onto
    leaves) are dropped; adjacent communities with no evidence against each
@@ -33,7 +33,10 @@ scale-free and with no per-crop parameter:
 5. *Ownership*: a real instance covers, in some view, most of the crop seen
    under its mask region (and a fair share of an instance's area); pieces of
    an instance (a subcluster across a contact, rim points with a neighbour's
-   label) never do, and join their most affine neighbour.
+   label) never do, and join their most affine neighbour
+   (:mod:`cropnerf_ns.counting.refine`).
+
+Every value that can change a count is a field of :class:`CountingConfig`.
 """
 
 from __future__ import annotations
@@ -46,14 +49,7 @@ from typing import Callable, Sequence, Union
 import numpy as np
 
 from cropnerf_ns.counting.config import CountingConfig
-from cropnerf_ns.counting.evidence import (
-    Blocks,
-    Clouds,
-    Evidence,
-    mask_regions,
-    rasterise_view,
-    subcluster_areas,
-)
+from cropnerf_ns.counting.evidence import Blocks, Clouds, Evidence, rasterise_view, subcluster_areas
 from cropnerf_ns.counting.merge import (
     greedy_additive_contraction,
     positive_components,
@@ -67,6 +63,8 @@ from cropnerf_ns.counting.partition import (
     superclusters,
     voxel_subclusters,
 )
+from cropnerf_ns.counting.refine import resolve_fragments
+from cropnerf_ns.counting.size import estimate_diameter
 from cropnerf_ns.data.cameras import Camera
 
 MaskSource = Union[np.ndarray, Callable[[], np.ndarray]]
@@ -75,18 +73,9 @@ Progress = Callable[[str, int, int], None]
 """Called as ``progress(stage, done, total)``."""
 
 VIEW_WORKERS = 2
-"""Views rasterised at once (threads)."""
-SIZE_VIEWS = 64
-"""Masked views (evenly spread) used to estimate the instance diameter."""
-REGROUP = 0.3
-"""cropnerf+: superclusters are regrouped so that parts closer than this many instance diameters share one
-(a sparse or holed cloud must not split an instance across superclusters, which are never merged)."""
-MIN_POINTS_FRACTION = 0.25
-"""cropnerf+: DBSCAN's min_points is at most this fraction of the points a surface puts within eps."""
-MIN_SIZE_SAMPLES = 10
-"""Fewest unoccluded mask instances for the size estimate before occluded ones are used as well."""
+"""Views rasterised at once (threads; changes the time, never the count)."""
 BLOCK_SPACINGS = 16.0
-"""Side of the environment blocks culled per view, in crop point spacings."""
+"""Side of the environment blocks culled per view, in crop point spacings (changes the time, never the count)."""
 
 
 class CountingError(ValueError):
@@ -161,7 +150,7 @@ def count_instances(
     eps = config.dbscan_eps / normalisation_scale
     min_points = config.dbscan_min_points
     if config.variant == "cropnerf+":
-        min_points = _density_min_points(crop_local, eps, min_points, config.seed)
+        min_points = _density_min_points(crop_local, eps, min_points, config)
     super_labels = superclusters(crop_local, eps, min_points)
     report("superclusters", 1, 1)
     kept = np.flatnonzero(super_labels >= 0)
@@ -183,8 +172,10 @@ def count_instances(
         probe = Clouds(
             points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
         )
-        diameter = _estimate_diameter(cameras, masks, probe, config, report)
-        groups = superclusters(points, max(eps, REGROUP * diameter), 1)
+        diameter = config.instance_diameter or estimate_diameter(
+            cameras, probe, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report)
+        )
+        groups = superclusters(points, max(eps, config.regroup * diameter), 1)
         num_super = int(groups.max()) + 1
         sub = _subclusters(points, groups, num_super, config, crop_spacing, side=config.subcluster_size * diameter)
     else:
@@ -210,10 +201,7 @@ def count_instances(
         members = np.flatnonzero(sub_group == g)
         local, affinity = _merge(evidence, members, centroids[members], diameter, config)
         if config.variant == "cropnerf+":
-            local = _resolve_fragments(
-                local, members, evidence, affinity, centroids[members], diameter,
-                config.subcluster_size * diameter,
-            )
+            local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, config)
         keep = local >= 0
         community[members[keep]] = local[keep] + next_id
         next_id += int(local.max(initial=-1)) + 1
@@ -252,13 +240,14 @@ def check_points(points: np.ndarray, name: str) -> np.ndarray:
     return arr
 
 
-def _density_min_points(points: np.ndarray, eps: float, min_points: int, seed: int) -> int:
-    """``min_points`` lowered for sparse clouds: a surface of spacing ``s`` puts ``pi eps^2 / s^2`` points within eps."""
-    spacing = point_spacing(points, seed)
+def _density_min_points(points: np.ndarray, eps: float, min_points: int, config: CountingConfig) -> int:
+    """``min_points`` lowered for sparse clouds: a surface of spacing ``s`` puts ``pi eps^2 / s^2`` points within
+    eps, of which ``min_points_fraction`` are asked for (at least 3, DBSCAN's smallest useful core)."""
+    spacing = point_spacing(points, config.seed)
     if spacing <= 0:
         return min_points
     expected = np.pi * eps**2 / spacing**2
-    return int(max(3, min(min_points, round(MIN_POINTS_FRACTION * expected))))
+    return int(max(3, min(min_points, round(config.min_points_fraction * expected))))
 
 
 def _shifted(camera: Camera, origin: np.ndarray) -> Camera:
@@ -306,56 +295,6 @@ def _map_views(
     return results
 
 
-def _estimate_diameter(
-    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig, report: Progress
-) -> float:
-    """Diameter of the mask instances the crop cloud explains (scene units; :func:`robust_diameter`), over
-    evenly spread views."""
-    order = np.unique(np.linspace(0, len(cameras) - 1, min(SIZE_VIEWS, len(cameras))).round().astype(int))
-
-    def measure(j: int, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        view = rasterise_view(cameras[j], mask, clouds, config.raster_cell, config.footprint, config.depth_tolerance)
-        if view is None:
-            return np.zeros(0), np.zeros(0)
-        boundary = config.boundary_px / view.grid.cell
-        diameters, usable = mask_regions(view, boundary)
-        return diameters[usable], diameters[mask_regions(view, boundary, max_blocked=1.0)[1]]
-
-    measured = _map_views(measure, masks, cameras, order.tolist(), "instance size", report)
-    sizes = [m[0] for m in measured]
-    loose = [m[1] for m in measured]
-    sizes = np.concatenate(sizes) if sizes else np.zeros(0)
-    if len(sizes) < MIN_SIZE_SAMPLES:  # too few unoccluded instances: accept occluded ones too
-        sizes = np.concatenate(loose) if loose else np.zeros(0)
-    sizes = sizes[np.isfinite(sizes)]
-    if len(sizes) == 0:
-        return float(_fallback_diameter(clouds))
-    return robust_diameter(sizes)
-
-
-def robust_diameter(sizes: np.ndarray) -> float:
-    """The typical instance diameter among mask-region diameters ``sizes`` (any length unit; > 0, finite).
-
-    Fragments, partly hidden crops and stray blobs pull the plain median down;
-    merged neighbours pull the area-weighted median (weights ``d^2``) up. Their
-    geometric mean stays near the single-instance size when either kind of
-    error dominates, and equals both when the masks are clean.
-    """
-    order = np.argsort(sizes)
-    sizes = sizes[order]
-    mass = np.cumsum(sizes**2)
-    weighted = sizes[min(np.searchsorted(mass, 0.5 * mass[-1]), len(sizes) - 1)]
-    return float(np.sqrt(np.median(sizes) * weighted))
-
-
-def _fallback_diameter(clouds: Clouds) -> float:
-    """With no usable mask instance: the median supercluster's size."""
-    extents = [
-        np.ptp(clouds.crop[clouds.subcluster == g], axis=0).max() for g in range(clouds.num_subclusters)
-    ]
-    return float(np.median(extents)) if extents else 1.0
-
-
 def _subclusters(
     points: np.ndarray, groups: np.ndarray, num_super: int, config: CountingConfig, spacing: float,
     side: float | None,
@@ -385,10 +324,10 @@ def _gather_evidence(
 ) -> Evidence:
 
     def observe(j: int, mask: np.ndarray) -> tuple[tuple[np.ndarray, ...], float]:
-        view = rasterise_view(cameras[j], mask, clouds, config.raster_cell, config.footprint, config.depth_tolerance)
+        view = rasterise_view(cameras[j], mask, clouds, config)
         if view is None:
             return tuple(np.zeros(clouds.num_subclusters) for _ in range(6)), 0.0
-        return subcluster_areas(view, clouds.num_subclusters, config.boundary_px / view.grid.cell), view.cell_size
+        return subcluster_areas(view, clouds.num_subclusters, config.boundary_px), view.cell_size
 
     observed = _map_views(observe, masks, cameras, list(range(len(cameras))), "views", report)
     rows = [o[0] for o in observed]
@@ -426,154 +365,14 @@ def _merge(
         majority = evidence.consistency[:, members] > 0.5
         weight = np.where(majority, evidence.reliability[:, members], 0.0)
         region = evidence.region_diameter[:, members].astype(np.float64)
-        trusted = np.divide(TRUSTED_REGION * diameter, region, out=np.ones_like(region), where=region > 0)
-        agreement = np.minimum(trusted, 1.0) ** AGREEMENT_POWER
+        trusted = np.divide(config.trusted_region * diameter, region, out=np.ones_like(region), where=region > 0)
+        agreement = np.minimum(trusted, 1.0) ** config.agreement_power
     affinity = signed_affinity(weight, label, agreement)
     if config.variant == "full":
         return signed_label_propagation(affinity, seed=config.seed), affinity
     if config.variant == "cropnerf+":
-        return greedy_additive_contraction(affinity, centroids, MAX_SPAN * diameter), affinity
+        return greedy_additive_contraction(affinity, centroids, config.max_span * diameter), affinity
     return positive_components(affinity), affinity
-
-
-MIN_SUPPORT = 0.25
-"""cropnerf+: a community whose visible area lies on crop masks less than this is not a crop (floaters, leaks)."""
-MAX_SPAN = 1.6
-"""cropnerf+: the subcluster centroids of one instance lie within this many instance diameters."""
-TRUSTED_REGION = 1.1
-"""cropnerf+: a mask region up to this many instance diameters across is trusted to hold one instance."""
-AGREEMENT_POWER = 4.0
-"""cropnerf+: a larger region's same-label vote is scaled by ``(TRUSTED_REGION d / D)^AGREEMENT_POWER``
-(a region of two merged crops, about 1.4 d, then votes a third)."""
-
-
-def _resolve_fragments(
-    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
-    diameter: float, side: float,
-) -> np.ndarray:
-    """cropnerf+ step 4: drop communities the masks do not show as crops, join fragments (-1 = dropped).
-
-    Communities seen mostly off the masks are dropped; then adjacent communities
-    (subcluster centroids within 1.5 subcluster sides) with no evidence against
-    each other (summed affinity >= 0) are joined, most affine first, while their
-    union fits in one instance (:data:`MAX_SPAN`). Communities never seen in any
-    masked view that joined nothing are dropped (no mask can count them).
-    """
-    n_comm = int(local.max()) + 1
-    onehot = np.zeros((len(local), n_comm))
-    onehot[np.arange(len(local)), local] = 1.0
-    visible = onehot.T @ evidence.visible[:, members].sum(axis=0)
-    labelled = onehot.T @ evidence.label_area[:, members].sum(axis=0)
-    seen = visible > 0
-    alive = ~seen | (labelled >= MIN_SUPPORT * visible)
-    comm_affinity = onehot.T @ affinity @ onehot
-    dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
-    near = _group_reduce(dist, local, np.minimum)
-    far = _group_reduce(dist, local, np.maximum)
-    while True:
-        ok = alive[:, None] & alive[None] & ~np.eye(n_comm, dtype=bool)
-        ok &= (near <= 1.5 * side) & (far <= MAX_SPAN * diameter) & (comm_affinity >= 0)
-        if not ok.any():
-            break
-        score = np.where(ok, comm_affinity, -np.inf)
-        a, b = np.unravel_index(np.argmax(score), score.shape)
-        a, b = min(a, b), max(a, b)
-        local[local == b] = a
-        comm_affinity[a] += comm_affinity[b]
-        comm_affinity[:, a] += comm_affinity[:, b]
-        near[a] = near[:, a] = np.minimum(near[a], near[b])
-        far[a] = far[:, a] = np.maximum(far[a], far[b])
-        seen[a] |= seen[b]
-        alive[b] = False
-    drop = ~alive | ~seen
-    local = _compact_communities(np.where(drop[local], -1, local))
-    return _attach_unowned(local, members, evidence, affinity, centroids, diameter, side)
-
-
-def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.ndarray:
-    """``ufunc`` of ``matrix`` over every (group a rows, group b columns) block: (groups, groups)."""
-    order = np.argsort(group, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(group[order]) != 0])
-    rows = ufunc.reduceat(matrix[order], starts, axis=0)
-    return ufunc.reduceat(rows[:, order], starts, axis=1)
-
-
-MIN_OWNERSHIP = 0.5
-"""cropnerf+: an instance covers at least this share of the crop seen under its mask region, in some view."""
-MIN_SEEN_AREA = 0.2
-"""cropnerf+: ... and shows, in its best view, at least this fraction of an instance's area on a mask."""
-
-
-def _attach_unowned(
-    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
-    diameter: float, side: float,
-) -> np.ndarray:
-    """Join each community that never owns a mask region to its most affine adjacent community.
-
-    A community owns the mask region under its dominant label in a view when it
-    covers at least :data:`MIN_OWNERSHIP` of the visible crop area there. A real
-    instance does so in some view; a piece of an instance (a subcluster across
-    a contact, rim points labelled with the neighbour) never does, or only with
-    a sliver (less than :data:`MIN_SEEN_AREA` of the area of one instance of
-    ``diameter``). Smallest first; the union must fit in one instance
-    (:data:`MAX_SPAN`).
-    """
-    if local.max(initial=-1) < 1:
-        return local
-    ownership = _ownership(local, members, evidence, diameter)
-    dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
-    sizes = np.bincount(local[local >= 0])
-    for c in np.argsort(sizes, kind="stable"):
-        inside = local == c
-        if ownership[c] >= MIN_OWNERSHIP or not inside.any():
-            continue
-        others = (local >= 0) & ~inside
-        near = others & (dist[inside].min(axis=0) <= 1.5 * side)
-        if not near.any():
-            continue
-        targets = np.unique(local[near])
-        span = [dist[np.ix_(inside, local == t)].max() for t in targets]
-        score = [affinity[np.ix_(inside, local == t)].sum() for t in targets]
-        fits = [k for k in range(len(targets)) if span[k] <= MAX_SPAN * diameter]
-        if fits:
-            best = max(fits, key=lambda k: score[k])
-            local[inside] = targets[best]
-    return _compact_communities(local)
-
-
-def _ownership(local: np.ndarray, members: np.ndarray, evidence: Evidence, diameter: float) -> np.ndarray:
-    """Per community, the largest share over views of the visible crop under a mask region that it covers,
-    counting only views where it covers at least :data:`MIN_SEEN_AREA` of an instance's area."""
-    n_comm = int(local.max()) + 1
-    label = evidence.label[:, members]
-    area = evidence.label_area[:, members]
-    total = evidence.region_area[:, members]
-    view, node = np.nonzero(label > 0)
-    keep = local[node] >= 0
-    view, node = view[keep], node[keep]
-    share = np.zeros(n_comm)
-    if len(view) == 0:
-        return share
-    span = int(label.max()) + 1
-    keys = (view * n_comm + local[node]) * span + label[view, node]
-    uniq, inverse = np.unique(keys, return_inverse=True)
-    covered = np.bincount(inverse.reshape(-1), weights=area[view, node])
-    region = np.zeros(len(uniq))
-    region[inverse.reshape(-1)] = total[view, node]
-    key_view = uniq // (span * n_comm)
-    instance_cells = np.pi / 4 * (diameter / np.maximum(evidence.cell_size[key_view], 1e-12)) ** 2
-    ratio = np.where(covered >= MIN_SEEN_AREA * instance_cells, covered / np.maximum(region, 1), 0.0)
-    np.maximum.at(share, (uniq // span) % n_comm, ratio)
-    return share
-
-
-def _compact_communities(local: np.ndarray) -> np.ndarray:
-    """Community ids 0..m-1 without gaps, -1 kept."""
-    out = np.full(len(local), -1, dtype=np.int64)
-    keep = local >= 0
-    if keep.any():
-        out[keep] = np.unique(local[keep], return_inverse=True)[1].reshape(-1)
-    return out
 
 
 def _renumber(labels: np.ndarray) -> np.ndarray:
