@@ -25,17 +25,27 @@ def scenes(tmp_path_factory):
         root = tmp_path_factory.mktemp(name)
         truth = generate_scene(root / "scene", config)
         scene = load_scene(root / "scene")
-        crop, _ = read_points(root / "scene" / "ground_truth" / "crop_points.ply")
+        crop, instance = read_points(root / "scene" / "ground_truth" / "crop_points.ply")
         env, _ = read_points(root / "scene" / "ground_truth" / "scene_points.ply")
         views = scene.masked_views
         scale = normalisation_scale(np.stack([v.camera.camera_to_world for v in scene.views]), scene.metadata)
         masks = [v.load_mask() for v in views]
-        loaded[name] = (truth.count, crop, env, [v.camera for v in views], masks, scale)
+        extent = float(np.median([_extent(crop[instance == i]) for i in np.unique(instance)]))
+        loaded[name] = (truth.count, crop, env, [v.camera for v in views], masks, scale, extent)
     return loaded
 
 
+def _extent(points: np.ndarray) -> float:
+    """A crop's size whatever its shape: the mean of its two largest principal extents (the full diameter of a
+    sphere; for a lobed boll, the span of its locks rather than its equivalent-volume diameter)."""
+    centred = points - points.mean(axis=0)
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
+    lo, hi = np.percentile(centred @ axes[:2].T, [5, 95], axis=0)
+    return float(np.mean(hi - lo) / 0.9)
+
+
 def _count(scene, **options) -> int:
-    _, crop, env, cameras, masks, scale = scene
+    _, crop, env, cameras, masks, scale, _ = scene
     return count_instances(crop, env, cameras, masks, CountingConfig(**options), scale).count
 
 
@@ -61,3 +71,12 @@ def test_counts_are_stable_for_k_from_6_to_15_subclusters_per_instance(scenes, n
     counts = [_count(scene, subcluster_size=float(np.sqrt(np.pi / k))) for k in (6, 10, 15)]
     assert max(counts) - min(counts) <= 1, counts
     assert all(abs(c - scene[0]) <= 1 for c in counts), counts
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_the_size_estimate_is_near_the_true_diameter_and_a_known_one_counts_right(scenes, name):
+    truth, crop, env, cameras, masks, scale, extent = scenes[name]
+    estimated = count_instances(crop, env, cameras, masks, CountingConfig(), scale).instance_diameter
+    assert estimated == pytest.approx(extent, rel=0.15)
+    known = count_instances(crop, env, cameras, masks, CountingConfig(instance_diameter=extent), scale)
+    assert abs(known.count - truth) <= 1

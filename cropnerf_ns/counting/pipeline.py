@@ -118,6 +118,7 @@ def count_instances(
     config: CountingConfig = CountingConfig(),
     normalisation_scale: float = 1.0,
     progress: Progress | None = None,
+    semantic_only: bool = False,
 ) -> CountingResult:
     """Count the crop instances of ``crop_points``.
 
@@ -126,7 +127,11 @@ def count_instances(
     ``masks[j]`` (0 = background, 1..L = instances of that view only).
     ``normalisation_scale`` is nerfstudio's normalised units per scene unit
     (:func:`cropnerf_ns.data.normalisation.normalisation_scale`; 1 for clouds
-    already normalised), applied to ``config.dbscan_eps``.
+    already normalised), applied to ``config.dbscan_eps``. ``semantic_only``:
+    the masks label connected crop regions, not instances (binary semantic
+    masks split into components, FruitNeRF-style), so touching crops share a
+    label: the instance size is then taken from such masks without the
+    merge-biased statistic (:func:`cropnerf_ns.counting.size.robust_diameter`).
     """
     crop = check_points(crop_points, "crop cloud")
     env = check_points(env_points, "environment cloud")
@@ -173,7 +178,8 @@ def count_instances(
             points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
         )
         diameter = config.instance_diameter or estimate_diameter(
-            cameras, probe, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report)
+            cameras, probe, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report),
+            semantic_only,
         )
         groups = superclusters(points, max(eps, config.regroup * diameter), 1)
         num_super = int(groups.max()) + 1

@@ -24,12 +24,14 @@ MapViews = Callable[[Callable[[int, np.ndarray], object], Sequence[int], str], l
 
 
 def estimate_diameter(
-    cameras: Sequence[Camera], clouds: Clouds, config: CountingConfig, map_views: MapViews
+    cameras: Sequence[Camera], clouds: Clouds, config: CountingConfig, map_views: MapViews,
+    semantic_only: bool = False,
 ) -> float:
     """The instance diameter (units of the clouds) from the mask regions of evenly spread views.
 
     ``clouds.subcluster`` may hold any grouping (the superclusters): only the
-    crop's depth and visibility per cell are used.
+    crop's depth and visibility per cell are used. ``semantic_only`` masks
+    label connected crop pixels, not instances (:func:`robust_diameter`).
     """
     order = np.unique(np.linspace(0, len(cameras) - 1, min(config.size_views, len(cameras))).round().astype(int))
 
@@ -48,18 +50,22 @@ def estimate_diameter(
     sizes = sizes[np.isfinite(sizes) & (sizes > 0)]
     if len(sizes) == 0:
         return fallback_diameter(clouds)
-    return robust_diameter(sizes)
+    return robust_diameter(sizes, semantic_only)
 
 
-def robust_diameter(sizes: np.ndarray) -> float:
+def robust_diameter(sizes: np.ndarray, semantic_only: bool = False) -> float:
     """The typical instance diameter among mask-region diameters ``sizes`` (any length unit; > 0, finite).
 
     Fragments, partly hidden crops and stray blobs pull the plain median down;
     merged neighbours pull the area-weighted median (weights ``d^2``) up. Their
     geometric mean stays near the single-instance size when either kind of
-    error dominates, and equals both when the masks are clean.
+    error dominates, and equals both when the masks are clean. Semantic-only
+    masks (connected components of crop pixels) never split a crop but join
+    every touching pair, so there only the plain median is taken.
     """
     sizes = np.sort(np.asarray(sizes, dtype=np.float64))
+    if semantic_only:
+        return float(np.median(sizes))
     mass = np.cumsum(sizes**2)
     weighted = sizes[min(int(np.searchsorted(mass, 0.5 * mass[-1])), len(sizes) - 1)]
     return float(np.sqrt(np.median(sizes) * weighted))

@@ -1,0 +1,88 @@
+"""cropnerf+'s instance size: the statistic, the boundary tolerance and the known-diameter override."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from counting_scenes import render_mask, ring_cameras, sphere_points
+from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
+from cropnerf_ns.counting.size import robust_diameter
+
+RNG_SEED = 3
+
+
+def _sizes(clean: int, fragments: int = 0, merged: int = 0) -> np.ndarray:
+    """Region diameters of a crop of diameter 1: ``clean`` regions near 1, fragments near 0.4, merged pairs near 1.45."""
+    rng = np.random.default_rng(RNG_SEED)
+    parts = [rng.normal(1.0, 0.06, clean), rng.normal(0.4, 0.08, fragments), rng.normal(1.45, 0.08, merged)]
+    return np.abs(np.concatenate(parts))
+
+
+@pytest.mark.parametrize(
+    "fragments, merged", [(0, 0), (40, 0), (80, 0), (0, 30), (60, 30), (100, 30)],
+    ids=["clean", "some fragments", "many fragments", "merged", "both", "a fragment per crop, merged"],
+)
+def test_robust_diameter_stays_near_the_instance_size_under_fragments_and_merges(fragments, merged):
+    sizes = _sizes(100, fragments, merged)
+    assert robust_diameter(sizes) == pytest.approx(1.0, rel=0.15)
+
+
+def test_robust_diameter_degrades_gently_where_the_percentile_it_replaced_collapsed():
+    many_fragments = _sizes(100, fragments=100, merged=30)
+    assert np.percentile(many_fragments, 40) < 0.6  # the old statistic: about half the size
+    assert robust_diameter(many_fragments) > 0.95
+    assert robust_diameter(_sizes(100, fragments=100)) > 0.8  # as many fragments as whole crops, no merge
+    for fragments, merged in ((200, 0), (0, 200), (200, 200)):  # more errors than clean regions
+        assert 0.6 < robust_diameter(_sizes(100, fragments, merged)) < 1.45
+
+
+def test_semantic_only_masks_take_the_median_as_clumps_never_split():
+    sizes = _sizes(100, fragments=0, merged=80)
+    assert robust_diameter(sizes, semantic_only=True) == pytest.approx(np.median(sizes))
+    assert robust_diameter(sizes, semantic_only=True) < robust_diameter(sizes)
+
+
+def _sphere_scene(n_views: int = 12):
+    """One sphere of radius 3 cm (about 22 px across) seen by a ring of cameras; exact masks."""
+    center, radius = np.zeros(3), 0.03
+    rng = np.random.default_rng(RNG_SEED)
+    crop = sphere_points(center, radius, 0.003, rng)
+    cameras = ring_cameras(n_views, 0.6, 0.15)
+    masks = [render_mask(c, [center], [radius])[0] for c in cameras]
+    return crop, cameras, masks, 2 * radius
+
+
+@pytest.mark.parametrize("pixels", [-2, -1, 1, 2, 3], ids=lambda p: f"{'dilated' if p > 0 else 'eroded'}{abs(p)}px")
+def test_a_dilated_or_eroded_mask_boundary_does_not_change_the_size(pixels):
+    crop, cameras, masks, true_diameter = _sphere_scene()
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(pixels) + 1, 2 * abs(pixels) + 1))
+    op = cv2.dilate if pixels > 0 else cv2.erode
+    moved = [op(m.astype(np.uint8), kernel).astype(np.int32) for m in masks]
+    exact = count_instances(crop, crop, cameras, masks).instance_diameter
+    noisy = count_instances(crop, crop, cameras, moved)
+    assert exact == pytest.approx(true_diameter, rel=0.1)
+    assert noisy.count == 1
+    # sized by the mask's own area, the diameter would move by about pixels / 11 (a 22 px disk)
+    mask_error = abs(np.sqrt(np.mean([(m > 0).sum() / (e > 0).sum() for m, e in zip(moved, masks)])) - 1)
+    error = abs(noisy.instance_diameter / exact - 1)
+    assert error < 0.1 and error < 0.5 * mask_error, (error, mask_error)
+
+
+def test_a_known_instance_diameter_replaces_the_estimate():
+    crop, cameras, masks, true_diameter = _sphere_scene()
+    result = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.05))
+    assert result.instance_diameter == 0.05
+    assert result.count == 1
+
+
+def test_every_tunable_parameter_is_validated_and_recorded():
+    config = CountingConfig()
+    recorded = config.to_dict()
+    for name in TUNABLE:
+        assert name in recorded
+        with pytest.raises(ValueError, match=name):
+            CountingConfig(**{name: -1})
+    with pytest.raises(ValueError, match="instance_diameter"):
+        CountingConfig(instance_diameter=0.0)
