@@ -156,7 +156,57 @@ def test_cloud_in_no_view(scene, tmp_path, capsys):
     far = _write_ply(tmp_path / "far.ply", np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points) + 50)
     assert main(_args(scene, tmp_path / "out", crop=far)) == 1
     line = _error_line(capsys)
-    assert "far.ply" in line and "projects into none" in line
+    assert "far.ply" in line and "outside every view" in line
+
+
+def test_a_ply_cut_off_mid_file_is_refused(scene, tmp_path, capsys):
+    from cropnerf_ns.export.ply import ply_layout, write_points_ply
+
+    pts = np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points)
+    cut = tmp_path / "cut.ply"
+    write_points_ply(cut, pts)
+    layout = ply_layout(cut)
+    cut.write_bytes(cut.read_bytes()[: layout.header_bytes + int(layout.data_bytes * 0.6)])
+    out = tmp_path / "out"
+    for _ in range(2):  # the same answer every time, never a count
+        assert main(_args(scene, out, crop=cut)) == 1
+        line = _error_line(capsys)
+        assert "cut.ply" in line and "cut off" in line
+    assert not out.exists()
+
+
+def test_clouds_in_nerfstudios_normalised_frame_are_refused(scene, tmp_path, capsys):
+    from cropnerf_ns.data.normalisation import normalisation_transform
+    from cropnerf_ns.data.scene import load_scene
+
+    poses = np.stack([v.camera.camera_to_world for v in load_scene(scene).views])
+    transform, scale = normalisation_transform(poses)
+    pts = np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points)
+    moved = scale * (pts @ transform[:, :3].T + transform[:, 3])
+    crop = _write_ply(tmp_path / "normalised_crop.ply", moved)
+    out = tmp_path / "out"
+    assert main(CropCountArgs(data=scene, crop_cloud=crop, env_cloud=_write_ply(tmp_path / "normalised_env.ply", moved),
+                              output_dir=out)) == 1
+    line = _error_line(capsys)
+    assert "normalised_crop.ply" in line and "outside every view" in line and "normalised frame" in line
+    assert "transforms.json" in line and not out.exists()
+
+
+def test_an_output_dir_that_is_a_file_is_refused(scene, tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("not a folder")
+    assert main(_args(scene, target)) == 1
+    line = _error_line(capsys)
+    assert "taken" in line and "is a file" in line
+    assert main(_args(scene, target / "below")) == 1
+    assert "is a file" in _error_line(capsys)
+    assert target.read_text() == "not a folder"
+
+
+def test_points_mode_needs_both_clouds(scene, tmp_path, capsys):
+    assert main(CropCountArgs(data=scene, crop_cloud=scene / "crop.ply", output_dir=tmp_path / "out")) == 1
+    line = _error_line(capsys)
+    assert "--env-cloud" in line and "--load-config" in line
 
 
 def test_mask_of_the_wrong_size(scene, tmp_path, capsys):
@@ -170,17 +220,17 @@ def test_mask_of_the_wrong_size(scene, tmp_path, capsys):
     assert "frame_004.png" in line and "must match the image size" in line
 
 
-def test_empty_and_all_noise_clouds_count_zero(scene, tmp_path, capsys):
+def test_an_empty_cloud_counts_zero_and_noise_is_refused(scene, tmp_path, capsys):
     empty = _write_ply(tmp_path / "empty.ply", np.zeros((0, 3)))
     assert main(_args(scene, tmp_path / "a", crop=empty)) == 0
     out = capsys.readouterr().out
     assert "warning:" in out and "empty" in out and out.strip().splitlines()[-1] == "Count: 0"
     assert json.loads((tmp_path / "a" / "count.json").read_text())["count"] == 0
     noise = _write_ply(tmp_path / "noise.ply", np.random.default_rng(0).uniform(-0.3, 0.3, (40, 3)))
-    assert main(_args(scene, tmp_path / "b", crop=noise)) == 0
-    out = capsys.readouterr().out
-    assert "warning:" in out and "outlier" in out
-    assert json.loads((tmp_path / "b" / "count.json").read_text())["count"] == 0
+    assert main(_args(scene, tmp_path / "b", crop=noise)) == 1  # seen by the views, but on no crop mask
+    line = _error_line(capsys)
+    assert "noise.ply" in line and "crop mask" in line
+    assert not (tmp_path / "b").exists()
 
 
 def test_console_script_exit_code_and_final_line(scene, tmp_path):

@@ -1,14 +1,28 @@
 """``ns-cropcount``: count the crops of a scene and write the instances.
 
-Points mode: the crop and environment clouds are PLY files in the frame of the
-scene's ``transforms.json`` (scene units); cameras and instance masks come from
-the scene folder. Writes, atomically, into ``--output-dir``:
+Two modes:
+
+- ``--load-config CONFIG`` (a CropNeRF run's config.yml): load the trained
+  model (GPU if there is one, else CPU) from any working directory, export its
+  environment and crop clouds aimed at the plant (:mod:`cropnerf_ns.export`),
+  and count them with all the scene's masked views, held-out ones included.
+  The scene is ``--data`` or the config's data path resolved against the
+  folder training ran in. ``--output-dir`` defaults to ``<run folder>/cropcount``.
+- Points mode (``--data SCENE --crop-cloud CROP.ply --env-cloud ENV.ply``): the
+  clouds are PLY files in the frame of the scene's ``transforms.json``.
+
+Writes, atomically, into ``--output-dir``:
 
 - ``count.json``: ``count``, ``instances`` (id, centroid, num_points, bbox_min, bbox_max,
   diameter; scene frame and units), and the parameters used;
 - ``instances.ply``: the crop points coloured by instance, with an int32 ``instance``
   vertex property (-1 = outlier);
-- ``instances.csv``: one row per instance.
+- ``instances.csv``: one row per instance;
+- with ``--load-config`` also ``env.ply`` and ``crop.ply`` (colour and a float
+  ``crop_probability`` per point) and ``instances.png`` (the instances from three
+  viewpoints, the count in the title).
+
+Every bad input stops with one ``error:`` line and exit code 1 before anything is written.
 """
 
 from __future__ import annotations
@@ -18,8 +32,9 @@ import csv
 import io
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Optional
 
 import numpy as np
 import open3d as o3d
@@ -31,11 +46,20 @@ from cropnerf_ns.cli._output import atomic_path, write_json_atomic, write_text_a
 from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, check_points, count_instances
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
+from cropnerf_ns.export.clouds import CloudExporter, Clouds, ExportConfig
+from cropnerf_ns.export.loading import ExportError, TrainedModel, inspect_run, load_trained
+from cropnerf_ns.export.ply import ply_is_complete, ply_layout, write_points_ply
+from cropnerf_ns.export.scene_check import frame_problem
 
 CONSOLE = Console(stderr=False)
 COUNT_FILE = "count.json"
 PLY_FILE = "instances.ply"
 CSV_FILE = "instances.csv"
+ENV_FILE = "env.ply"
+CROP_FILE = "crop.ply"
+PICTURE_FILE = "instances.png"
+DEFAULT_OUTPUT = "cropcount"
+"""``--load-config`` writes into ``<run folder>/cropcount`` unless ``--output-dir`` is given."""
 
 
 class InputError(Exception):
@@ -44,33 +68,40 @@ class InputError(Exception):
 
 @dataclass(frozen=True)
 class CropCountArgs:
-    """Count crop instances in a crop point cloud, using the scene's cameras and instance masks."""
+    """Count crop instances from a trained CropNeRF model (--load-config) or from point clouds (points mode)."""
 
-    data: Path
-    """Scene folder (transforms.json, images/, instances/ masks)."""
-    crop_cloud: Path
-    """PLY of the crop points, in the transforms.json frame of --data."""
-    env_cloud: Path
-    """PLY of the whole scene's points (crop included), same frame."""
-    output_dir: Path
-    """Folder for count.json, instances.ply and instances.csv (created if needed)."""
+    load_config: Optional[Path] = None
+    """config.yml of a CropNeRF run (outputs/<scene>/<method>/<time>/config.yml); replaces the clouds."""
+    data: Optional[Path] = None
+    """Scene folder (transforms.json, images/, instances/ masks); with --load-config, overrides the config's."""
+    crop_cloud: Optional[Path] = None
+    """Points mode: PLY of the crop points, in the transforms.json frame of --data."""
+    env_cloud: Optional[Path] = None
+    """Points mode: PLY of the whole scene's points (crop included), same frame."""
+    output_dir: Optional[Path] = None
+    """Folder for the outputs (created if needed); --load-config default: <run folder>/cropcount."""
     counting: tyro.conf.OmitArgPrefixes[CountingConfig] = CountingConfig()
+    export: ExportConfig = field(default_factory=ExportConfig)
+    """With --load-config: how the clouds are sampled (cropnerf_ns.export.ExportConfig)."""
 
 
 def read_cloud(path: Path, what: str) -> np.ndarray:
-    """Points (N, 3) of a PLY file; :class:`InputError` naming the file if it is missing, unreadable or has NaNs."""
+    """Points (N, 3) of a PLY file; :class:`InputError` naming the file if it is missing, unreadable,
+    cut off (less data than its header declares) or has NaNs."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: {what} not found; give the path of a PLY point cloud")
-    declared = _ply_vertices(path)
-    if declared is None:
+    layout = ply_layout(path)
+    if layout is None or not {"x", "y", "z"} <= set(layout.vertex_properties):
         raise InputError(f"{path}: {what} is not a PLY file with x, y, z vertices; export the points as PLY")
-    if declared == 0:
+    if not ply_is_complete(path, layout):
+        raise InputError(f"{path}: {what} is cut off (less data than its header's {layout.vertices} vertices); copy or export it again")
+    if layout.vertices == 0:
         return np.zeros((0, 3))
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         cloud = o3d.t.io.read_point_cloud(str(path))
     points = cloud.point.positions.numpy().astype(np.float64).reshape(-1, 3) if "positions" in cloud.point else None
-    if points is None or len(points) != declared:
+    if points is None or len(points) != layout.vertices:
         raise InputError(f"{path}: {what} cannot be read (truncated or corrupt PLY); re-export it")
     try:
         return check_points(points, what)
@@ -78,25 +109,21 @@ def read_cloud(path: Path, what: str) -> np.ndarray:
         raise InputError(f"{path}: {err}") from None
 
 
-def _ply_vertices(path: Path) -> int | None:
-    """The vertex count a PLY header declares, or None unless it is a PLY header with x, y, z vertex properties."""
-    with path.open("rb") as fh:
-        if fh.readline().strip() != b"ply":
-            return None
-        count, props, element = None, set(), None
-        for _ in range(1000):
-            words = fh.readline().decode("ascii", errors="replace").split()
-            if not words:
-                continue
-            if words[0] == "end_header":
-                return count if count is not None and {"x", "y", "z"} <= props else None
-            if words[0] == "element" and len(words) == 3:
-                element = words[1]
-                if element == "vertex":
-                    count = int(words[2]) if words[2].isdigit() else None
-            elif words[0] == "property" and element == "vertex":
-                props.add(words[-1])
-    return None
+Report = Callable[[str, int, int], None]
+
+
+def progress_reporter(progress: Progress | None) -> Report:
+    """A ``report(stage, done, total)`` that shows one rich task per stage."""
+    tasks: dict[str, int] = {}
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress is None:
+            return
+        if stage not in tasks:
+            tasks[stage] = progress.add_task(stage, total=total)
+        progress.update(tasks[stage], completed=done, total=total)
+
+    return report
 
 
 def count_scene_points(
@@ -108,15 +135,7 @@ def count_scene_points(
         raise InputError(f"{scene.root}: no view has an instance mask; add instances/<image stem>.png masks")
     poses = np.stack([v.camera.camera_to_world for v in scene.views])
     scale = normalisation_scale(poses, scene.metadata)
-    tasks: dict[str, int] = {}
-
-    def report(stage: str, done: int, total: int) -> None:
-        if progress is None:
-            return
-        if stage not in tasks:
-            tasks[stage] = progress.add_task(stage, total=total)
-        progress.update(tasks[stage], completed=done, total=total)
-
+    report = progress_reporter(progress)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = count_instances(
@@ -136,29 +155,11 @@ def instance_colours(labels: np.ndarray) -> np.ndarray:
 
 
 def write_instance_ply(path: Path, points: np.ndarray, labels: np.ndarray) -> None:
-    """Binary PLY: float x, y, z, uchar red, green, blue (by instance) and int ``instance`` (-1 = outlier).
-
-    Written directly (open3d cannot write an empty cloud); open3d and other PLY readers load it.
-    """
-    colours = np.round(instance_colours(labels) * 255).astype(np.uint8)
-    vertex = np.empty(
-        len(points),
-        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
-               ("instance", "<i4")],
+    """Binary PLY: float x, y, z, uchar red, green, blue (by instance) and int ``instance`` (-1 = outlier)."""
+    write_points_ply(
+        path, points, instance_colours(labels), {"instance": np.asarray(labels, dtype=np.int32)},
+        comment="crop points by instance (-1 = outlier), scene frame",
     )
-    for k, axis in enumerate("xyz"):
-        vertex[axis] = points[:, k]
-    for k, channel in enumerate(("red", "green", "blue")):
-        vertex[channel] = colours[:, k]
-    vertex["instance"] = labels
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment crop points by instance (-1 = outlier), scene frame\n"
-        f"element vertex {len(points)}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty int instance\nend_header\n"
-    )
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(vertex.tobytes())
 
 
 def write_outputs(output_dir: Path, crop: np.ndarray, result: CountingResult, parameters: dict) -> None:
@@ -206,43 +207,177 @@ def _floats(values: np.ndarray) -> list[str]:
     return [f"{float(v):.6g}" for v in values]
 
 
+def write_clouds(output_dir: Path, clouds: Clouds) -> None:
+    """Write env.ply and crop.ply (colour and ``crop_probability`` per point), each atomically."""
+    output_dir.mkdir(parents=True, exist_ok=True)
+    for name, points, colours, probability, what in (
+        (ENV_FILE, clouds.env_points, clouds.env_colours, clouds.env_crop_probability, "environment"),
+        (CROP_FILE, clouds.crop_points, clouds.crop_colours, clouds.crop_probability, "crop"),
+    ):
+        with atomic_path(output_dir / name) as tmp:
+            write_points_ply(
+                tmp, points, colours, {"crop_probability": np.asarray(probability, dtype=np.float32)},
+                comment=f"{what} cloud exported by ns-cropcount, transforms.json frame",
+            )
+
+
+def write_picture(path: Path, points: np.ndarray, labels: np.ndarray, count: int) -> None:
+    """``instances.png``: the crop points coloured by instance (outliers left out) from three viewpoints."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keep = labels >= 0
+    pts, colours = points[keep], instance_colours(labels[keep])
+    fig = plt.figure(figsize=(13.5, 4.8), dpi=100)
+    views = ((20, -60, "oblique", None), (0, 0, "side (along x)", "x"), (90, -90, "top (along z)", "z"))
+    for k, (elev, azim, name, edge_on) in enumerate(views):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=colours, s=1.5, depthshade=False, linewidths=0)
+        if len(pts):
+            centre, half = (pts.max(0) + pts.min(0)) / 2, float(np.max(pts.max(0) - pts.min(0))) / 2 or 1.0
+            ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
+                   zlim=(centre[2] - half, centre[2] + half))
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_title(name, fontsize=10)
+        for axis in "xyz":
+            if axis == edge_on:
+                getattr(ax, f"set_{axis}ticks")([])
+            else:
+                getattr(ax, f"set_{axis}label")(axis)
+    fig.suptitle(f"Count: {count} (transforms.json frame, one colour per instance)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def check_output_dir(path: Path) -> None:
+    """:class:`InputError` if ``path`` (or a folder above it) exists and is not a folder."""
+    for folder in (path, *path.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise InputError(f"{folder}: is a file, not a folder; give --output-dir a folder (new or existing)")
+            return
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(), console=CONSOLE, transient=True,
+    )
+
+
+def _print_errors(lines: list[str]) -> int:
+    for line in lines:
+        CONSOLE.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+    return 1
+
+
+def _count_points_mode(args: CropCountArgs) -> tuple[CountingResult, dict, Path, np.ndarray]:
+    """Points mode: read and check the clouds, count; returns result, parameters, output folder, crop."""
+    missing = [name for name, value in (("--data", args.data), ("--crop-cloud", args.crop_cloud),
+                                        ("--env-cloud", args.env_cloud), ("--output-dir", args.output_dir)) if value is None]
+    if missing:
+        raise InputError(
+            f"missing {', '.join(missing)}; give --load-config CONFIG (a trained run), or --data SCENE"
+            " --crop-cloud CROP.ply --env-cloud ENV.ply --output-dir OUT (points mode)"
+        )
+    check_output_dir(args.output_dir)
+    scene = load_scene(args.data)
+    crop = read_cloud(args.crop_cloud, "crop cloud")
+    env = read_cloud(args.env_cloud, "environment cloud")
+    problem = frame_problem(scene, crop)
+    if problem:
+        raise InputError(f"{args.crop_cloud}: {problem}")
+    with _progress() as progress:
+        result, scale = count_scene_points(scene, crop, env, args.counting, progress)
+    parameters = {
+        **_count_parameters(args, result, scale, scene),
+        "data": str(args.data),
+        "crop_cloud": str(args.crop_cloud),
+        "env_cloud": str(args.env_cloud),
+    }
+    return result, parameters, args.output_dir, crop
+
+
+def _count_parameters(args: CropCountArgs, result: CountingResult, scale: float, scene: Scene) -> dict:
+    return {
+        **args.counting.to_dict(),
+        "normalisation_scale": scale,
+        "instance_diameter_estimate": result.instance_diameter,
+        "num_superclusters": result.num_superclusters,
+        "total_subclusters": result.total_subclusters,
+        "num_masked_views": len(scene.masked_views),
+    }
+
+
+def _count_trained(args: CropCountArgs) -> int:
+    """``--load-config``: load, export, count, write; returns the exit code."""
+    if args.crop_cloud is not None or args.env_cloud is not None:
+        raise InputError("--load-config exports its own clouds; leave out --crop-cloud and --env-cloud")
+    info = inspect_run(args.load_config, args.data)
+    output_dir = args.output_dir or info.config_path.parent / DEFAULT_OUTPUT
+    check_output_dir(output_dir)
+    CONSOLE.print(f"Scene: {info.scene_path} (from {info.scene_source})", highlight=False, soft_wrap=True)
+    with _progress() as progress:
+        task = progress.add_task("Loading the model", total=None)
+        trained: TrainedModel = load_trained(info)
+        progress.update(task, total=1, completed=1)
+        CONSOLE.print(
+            f"Model: {trained.checkpoint} (step {trained.step}) on {trained.device}", highlight=False, soft_wrap=True
+        )
+        with warnings.catch_warnings():  # nerfstudio's camera indexing warns once per ray batch under torch 2.x
+            warnings.simplefilter("ignore", UserWarning)
+            clouds = CloudExporter(args.export).export(trained, progress_reporter(progress))
+        CONSOLE.print(
+            f"Exported {len(clouds.env_points)} environment and {len(clouds.crop_points)} crop points"
+            f" (plant box from the {clouds.box_source}, {clouds.rays_rendered} rays)", highlight=False,
+        )
+        problem = frame_problem(trained.scene, clouds.env_points, "environment cloud", masks=False)
+        if problem:
+            raise InputError(f"{info.config_path}: exported {problem}")
+        result, scale = count_scene_points(trained.scene, clouds.crop_points, clouds.env_points, args.counting, progress)
+    parameters = {
+        **_count_parameters(args, result, scale, trained.scene),
+        "load_config": str(info.config_path),
+        "checkpoint": str(trained.checkpoint),
+        "data": str(info.scene_path),
+        "data_source": info.scene_source,
+        "export": {k: v for k, v in vars(args.export).items() if not k.startswith("_")},
+        "plant_box_source": clouds.box_source,
+    }
+    write_clouds(output_dir, clouds)
+    write_picture(output_dir / PICTURE_FILE, clouds.crop_points, result.labels, result.count)
+    write_outputs(output_dir, clouds.crop_points, result, parameters)
+    _finish(result, output_dir, [ENV_FILE, CROP_FILE, PICTURE_FILE])
+    return 0
+
+
+def _finish(result: CountingResult, output_dir: Path, extra: list[str]) -> None:
+    for note in result.warnings:
+        CONSOLE.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
+    names = ", ".join([PLY_FILE, CSV_FILE, *extra])
+    CONSOLE.print(f"Wrote {output_dir / COUNT_FILE}, {names}", highlight=False, soft_wrap=True)
+    CONSOLE.print(f"[bold]Count: {result.count}[/]", highlight=False)
+
+
 def main(args: CropCountArgs) -> int:
     """Run the count; returns the exit code (errors are printed as one line each)."""
     try:
-        scene = load_scene(args.data)
-        crop = read_cloud(args.crop_cloud, "crop cloud")
-        env = read_cloud(args.env_cloud, "environment cloud")
-        with Progress(
-            TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-            TimeElapsedColumn(), console=CONSOLE, transient=True,
-        ) as progress:
-            result, scale = count_scene_points(scene, crop, env, args.counting, progress)
-        parameters = {
-            **args.counting.to_dict(),
-            "normalisation_scale": scale,
-            "instance_diameter_estimate": result.instance_diameter,
-            "num_superclusters": result.num_superclusters,
-            "total_subclusters": result.total_subclusters,
-            "num_masked_views": len(scene.masked_views),
-            "data": str(args.data),
-            "crop_cloud": str(args.crop_cloud),
-            "env_cloud": str(args.env_cloud),
-        }
-        write_outputs(args.output_dir, crop, result, parameters)
+        if args.load_config is not None:
+            return _count_trained(args)
+        result, parameters, output_dir, crop = _count_points_mode(args)
+        write_outputs(output_dir, crop, result, parameters)
     except SceneError as err:
-        for problem in err.problems:
-            CONSOLE.print(f"[bold red]error:[/] {problem}", highlight=False, soft_wrap=True)
-        return 1
+        return _print_errors(err.problems)
     except CountingError as err:
-        CONSOLE.print(f"[bold red]error:[/] {args.crop_cloud}: {err}", highlight=False, soft_wrap=True)
-        return 1
-    except InputError as err:
-        CONSOLE.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
-        return 1
-    for note in result.warnings:
-        CONSOLE.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
-    CONSOLE.print(f"Wrote {args.output_dir / COUNT_FILE}, {PLY_FILE}, {CSV_FILE}", highlight=False)
-    CONSOLE.print(f"[bold]Count: {result.count}[/]", highlight=False)
+        return _print_errors([f"{args.crop_cloud or args.load_config}: {err}"])
+    except (InputError, ExportError) as err:
+        return _print_errors([str(err)])
+    _finish(result, output_dir, [])
     return 0
 
 

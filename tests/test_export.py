@@ -1,0 +1,103 @@
+"""Export layer without training: the frame round trip against nerfstudio's dataparser, PLY writing and checks."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from cropnerf_ns.data.dataparser import CropDataParserConfig
+from cropnerf_ns.data.scene import load_scene
+from cropnerf_ns.export.frame import FrameError, fit_scene_frame
+from cropnerf_ns.export.ply import ply_is_complete, ply_layout, write_points_ply
+from cropnerf_ns.export.scene_check import frame_problem, frame_shares
+
+
+def _parse(scene: Path):
+    """nerfstudio's own dataparser outputs (normalised cameras, dataparser transform and scale) for ``scene``."""
+    return CropDataParserConfig(data=scene).setup().get_dataparser_outputs(split="train")
+
+
+def _frame(scene: Path, outputs):
+    by_name = {v.name: v.camera.camera_to_world for v in load_scene(scene).views}
+    data = np.stack([by_name[Path(p).stem] for p in outputs.image_filenames])
+    return fit_scene_frame(data, outputs.cameras.camera_to_worlds.numpy())
+
+
+def test_a_true_crop_centre_goes_to_nerfstudios_frame_and_back(small_scene: Path) -> None:
+    outputs = _parse(small_scene)
+    frame = _frame(small_scene, outputs)
+    truth = json.loads((small_scene / "ground_truth.json").read_text())
+    centres = np.array([inst["center"] for inst in truth["instances"]])
+    transform = outputs.dataparser_transform.numpy().astype(np.float64)
+    nerfstudio = float(outputs.dataparser_scale) * (centres @ transform[:, :3].T + transform[:, 3])
+    np.testing.assert_allclose(frame.to_model(centres), nerfstudio, atol=1e-5)
+    np.testing.assert_allclose(frame.to_data(nerfstudio), centres, atol=1e-5)
+    assert frame.scale == pytest.approx(float(outputs.dataparser_scale), rel=1e-5)
+
+
+def test_the_frame_is_the_transforms_json_frame_even_with_an_applied_transform(small_scene: Path, tmp_path: Path) -> None:
+    """ns-process-data's ``applied_transform`` is folded into nerfstudio's dataparser_transform; undoing
+    that would land in the COLMAP frame, not the transforms.json frame the masks and cameras are in."""
+    scene = tmp_path / "scene"
+    shutil.copytree(small_scene, scene)
+    meta = json.loads((scene / "transforms.json").read_text())
+    meta["applied_transform"] = [[0.0, 1.0, 0.0, 0.3], [1.0, 0.0, 0.0, -0.2], [0.0, 0.0, -1.0, 0.1]]
+    (scene / "transforms.json").write_text(json.dumps(meta))
+    outputs = _parse(scene)
+    frame = _frame(scene, outputs)
+    by_name = {v.name: v.camera.center for v in load_scene(scene).views}
+    centres = np.stack([by_name[Path(p).stem] for p in outputs.image_filenames])
+    model_centres = outputs.cameras.camera_to_worlds.numpy().astype(np.float64)[:, :, 3]
+    np.testing.assert_allclose(frame.to_data(model_centres), centres, atol=1e-5)
+    transform = outputs.dataparser_transform.numpy().astype(np.float64)
+    naive = (model_centres / float(outputs.dataparser_scale) - transform[:, 3]) @ transform[:, :3]
+    assert np.abs(naive - centres).max() > 0.05  # undoing dataparser_transform lands in another frame
+
+
+def test_poses_that_are_not_one_similarity_apart_are_refused(small_scene: Path) -> None:
+    outputs = _parse(small_scene)
+    by_name = {v.name: v.camera.camera_to_world for v in load_scene(small_scene).views}
+    data = np.stack([by_name[Path(p).stem] for p in outputs.image_filenames])
+    moved = data.copy()
+    moved[3, :3, 3] += 0.2
+    with pytest.raises(FrameError, match="not one similarity"):
+        fit_scene_frame(moved, outputs.cameras.camera_to_worlds.numpy())
+
+
+def test_ply_writer_round_trip_with_properties(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    points, colours, prob = rng.normal(size=(500, 3)), rng.uniform(size=(500, 3)), rng.uniform(size=500)
+    path = tmp_path / "cloud.ply"
+    write_points_ply(path, points, colours, {"crop_probability": prob.astype(np.float32)})
+    cloud = o3d.t.io.read_point_cloud(str(path))
+    np.testing.assert_allclose(cloud.point.positions.numpy(), points, atol=1e-6)
+    np.testing.assert_allclose(cloud.point.crop_probability.numpy().ravel(), prob, atol=1e-6)
+    layout = ply_layout(path)
+    assert layout.vertices == 500 and layout.data_bytes == 500 * (12 + 3 + 4) and ply_is_complete(path, layout)
+    path.write_bytes(path.read_bytes()[: layout.header_bytes + layout.data_bytes // 2])
+    assert not ply_is_complete(path, ply_layout(path))
+
+
+def test_a_cut_off_ascii_ply_is_incomplete(tmp_path: Path) -> None:
+    path = tmp_path / "cut.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                    "end_header\n0 0 0\n1 1 1\n")
+    assert not ply_is_complete(path, ply_layout(path))
+    path.write_text(path.read_text() + "2 2 2\n")
+    assert ply_is_complete(path, ply_layout(path))
+
+
+def test_true_crop_points_pass_and_normalised_ones_fail_the_frame_check(small_scene: Path) -> None:
+    scene = load_scene(small_scene)
+    crop = np.asarray(o3d.io.read_point_cloud(str(small_scene / "ground_truth" / "crop_points.ply")).points)
+    seen, on_mask = frame_shares(scene, crop)
+    assert seen > 0.95 and on_mask > 0.4
+    assert frame_problem(scene, crop) is None
+    frame = _frame(small_scene, _parse(small_scene))
+    problem = frame_problem(scene, frame.to_model(crop))
+    assert problem is not None and "outside every view" in problem and "normalised frame" in problem
