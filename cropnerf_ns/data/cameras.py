@@ -131,6 +131,37 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     return c2w
 
 
+FOCUS_MAX_CONDITION = 1e6
+"""Largest condition number of the least-squares system of :func:`look_at_point` (above it the optical axes
+are near parallel and meet nowhere in particular)."""
+
+
+def look_at_point(camera_to_worlds: np.ndarray) -> np.ndarray:
+    """The point (3,) with the least summed squared distance to every camera's optical axis (OpenGL -z).
+
+    ``camera_to_worlds`` is (n, 3, 4) or (n, 4, 4). ValueError when the axes do not meet near one point
+    (fewer than two cameras, or axes near parallel): such cameras look at nothing in common.
+    """
+    centres = camera_to_worlds[:, :3, 3]
+    axes = -camera_to_worlds[:, :3, 2]
+    projectors = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
+    system = projectors.sum(axis=0)
+    if len(centres) < 2 or np.linalg.cond(system) > FOCUS_MAX_CONDITION:
+        raise ValueError(f"the optical axes of these {len(centres)} cameras do not meet near one point")
+    return np.linalg.solve(system, np.einsum("nij,nj->i", projectors, centres))
+
+
+def orbit_up(camera_to_worlds: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Unit normal (3,) of the plane best fitting the camera centres, on the cameras' side of ``target``.
+
+    For cameras circling an object above the ground (a capture around a plant) this is the up direction.
+    """
+    centres = camera_to_worlds[:, :3, 3]
+    _, _, vt = np.linalg.svd(centres - centres.mean(axis=0))
+    normal = vt[2]
+    return normal if (centres - target).mean(axis=0) @ normal >= 0 else -normal
+
+
 def distort(x: np.ndarray, y: np.ndarray, coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Apply OPENCV distortion to normalised image coordinates ``(x, y)``."""
     k1, k2, k3, k4, p1, p2 = coeffs

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cropnerf_ns.data.cameras import Camera
+from cropnerf_ns.data.cameras import Camera, look_at_point, orbit_up
 
 SURROUND_GAP_DEG = 90.0
 """Masked views "surround the plant" when no azimuth gap between them exceeds this (degrees): a crop
@@ -48,17 +48,14 @@ class Coverage:
 
 def plant_frame(cameras: Sequence[Camera]) -> PlantFrame | None:
     """The plant frame of a capture, or None when the cameras do not look at a common point."""
-    c2w = np.stack([c.camera_to_world for c in cameras])
-    centres = c2w[:, :3, 3]
-    axes = -c2w[:, :3, 2]
-    projectors = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-    system = projectors.sum(axis=0)
-    if len(cameras) < 3 or np.linalg.cond(system) > 1e6:
+    if len(cameras) < 3:
         return None
-    centre = np.linalg.solve(system, np.einsum("nij,nj->i", projectors, centres))
-    _, _, vt = np.linalg.svd(centres - centres.mean(axis=0))
-    up = vt[2] if (centres - centre).mean(axis=0) @ vt[2] >= 0 else -vt[2]
-    return PlantFrame(centre=centre, up=up)
+    c2w = np.stack([c.camera_to_world for c in cameras])
+    try:
+        centre = look_at_point(c2w)
+    except ValueError:
+        return None
+    return PlantFrame(centre=centre, up=orbit_up(c2w, centre))
 
 
 def azimuths_and_elevations(cameras: Sequence[Camera], frame: PlantFrame) -> tuple[np.ndarray, np.ndarray]:

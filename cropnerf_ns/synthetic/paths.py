@@ -24,7 +24,7 @@ from importlib import resources
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from cropnerf_ns.data.cameras import Camera, look_at
+from cropnerf_ns.data.cameras import Camera, look_at, look_at_point, orbit_up
 from cropnerf_ns.synthetic.config import SceneConfig
 
 REFERENCE_PLANT_HEIGHT = 0.9
@@ -42,22 +42,6 @@ def capture_path() -> dict:
     data = json.loads(text)
     data["poses"] = np.asarray(data["poses"], dtype=np.float64)
     return data
-
-
-def look_at_point(camera_to_worlds: np.ndarray) -> np.ndarray:
-    """The point (3,) with the least summed squared distance to every camera's optical axis (OpenGL -z)."""
-    centers = camera_to_worlds[:, :3, 3]
-    axes = -camera_to_worlds[:, :3, 2]
-    projectors = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-    return np.linalg.solve(projectors.sum(axis=0), np.einsum("nij,nj->i", projectors, centers))
-
-
-def capture_up(camera_to_worlds: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Unit normal of the plane best fitting the camera centres, on the cameras' side of ``target``."""
-    centers = camera_to_worlds[:, :3, 3]
-    _, _, vt = np.linalg.svd(centers - centers.mean(axis=0))
-    normal = vt[2]
-    return normal if (centers - target).mean(axis=0) @ normal > 0 else -normal
 
 
 def make_cameras(config: SceneConfig, plant_height: float) -> list[Camera]:
@@ -85,7 +69,7 @@ def _capture_poses(count: int, scale: float, target: np.ndarray) -> list[np.ndar
     """The real capture moved into the scene frame (see the module docstring), ``count`` poses by arc length."""
     poses = capture_path()["poses"]
     origin = look_at_point(poses)
-    up = capture_up(poses, origin)
+    up = orbit_up(poses, origin)
     x = poses[0, :3, 0] - up * (poses[0, :3, 0] @ up)
     x /= np.linalg.norm(x)
     to_scene = np.stack([x, np.cross(up, x), up])  # rows: scene axes in capture coordinates
