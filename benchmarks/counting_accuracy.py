@@ -278,11 +278,14 @@ def main() -> None:
     sweep = parser.add_mutually_exclusive_group()
     sweep.add_argument("--sensitivity", action="store_true", help="each parameter at 0.7 and 1.3 x its default")
     sweep.add_argument("--size-scale", action="store_true", help="the estimated diameter x 0.5, 0.7, 1.4, 2")
+    parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
+                        help="override CountingConfig fields for every config (e.g. max_span=1.8)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--output", type=Path, help="also write the tables (markdown) to this file")
     parser.add_argument("--json", type=Path, help="also write every count to this file")
     args = parser.parse_args()
 
+    overrides = {k: type(getattr(CountingConfig(), k))(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     if args.sensitivity or args.size_scale:
         configs = sweep_configs("size" if args.size_scale else "sensitivity")
         names = args.scenes or list(SENSITIVITY_CASES)
@@ -291,6 +294,7 @@ def main() -> None:
         configs = [(v, CountingConfig(variant=v), None) for v in args.variants]
         names = args.scenes
         presets, degradations = tuple(args.presets), args.degradations
+    configs = [(n, replace(c, **overrides), f) for n, c, f in configs]
     specs = [s for s in DEV_SPECS + TEST_SPECS if (s.split in args.splits or args.scenes) and (not names or s.name in names)]
     blender = [n for n, p in blender_cases() if ("blender-dev" in args.splits or args.scenes)
                and (not names or n in names) and p in presets]
