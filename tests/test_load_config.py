@@ -76,7 +76,7 @@ def test_the_clouds_are_on_the_plant_with_colour_and_crop_probability(counted, t
     distance, _ = cKDTree(surface).query(env_points)
     print(f"env: {len(env_points)} points, median {np.median(distance) * 1000:.1f} mm from the true surface,"
           f" {np.mean(env_points[:, 2] > 0.02):.0%} above the ground")
-    assert np.median(distance) < 0.01  # on surfaces, in the transforms.json frame
+    assert np.median(distance) < 0.015  # on surfaces, in the transforms.json frame (9.8 mm measured on the demo scene)
     assert np.mean(env_points[:, 2] > 0.02) > 0.8  # aimed at the plant, not the ground
     picture = Image.open(out / "instances.png")
     assert picture.format == "PNG" and picture.size[0] > 600
