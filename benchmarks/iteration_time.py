@@ -2,9 +2,10 @@
 
 Both trainers are built from one CropNeRF preset; nerfacto gets every setting
 that nerfacto has (network, samplers, rays per batch, optimisers) and
-nerfstudio's own dataparser and dataset, so the difference is the crop head,
-its rendering and its loss, plus the mask in the batch. Iterations are timed
-in alternating blocks (so load from other processes hits both alike) after a
+nerfstudio's own dataparser, dataset and pixel sampler, so the difference is
+the crop head (its own grid included), its rendering and its loss, plus the
+mask in the batch and the crop-aware ray sampling. Iterations are timed in
+alternating blocks (so load from other processes hits both alike) after a
 warm-up, and the median block is reported.
 
     python benchmarks/iteration_time.py --scene SCENE [--preset cropnerf-cpu] [--blocks 8] [--block-size 10]
@@ -29,6 +30,7 @@ import tyro
 
 from nerfstudio.data.datamanagers.parallel_datamanager import ParallelDataManager
 from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+from nerfstudio.data.pixel_samplers import PixelSamplerConfig
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.models.nerfacto import NerfactoModelConfig
 
@@ -66,7 +68,10 @@ def trainers(scene: Path, preset: str, output_dir: Path) -> dict[str, Trainer]:
     nerfacto.pipeline = dataclasses.replace(
         crop.pipeline,
         datamanager=dataclasses.replace(
-            crop.pipeline.datamanager, _target=ParallelDataManager, dataparser=NerfstudioDataParserConfig()
+            crop.pipeline.datamanager,
+            _target=ParallelDataManager,
+            dataparser=NerfstudioDataParserConfig(),
+            pixel_sampler=PixelSamplerConfig(),
         ),
         model=NerfactoModelConfig(**shared),
     )

@@ -9,7 +9,11 @@
   the demo and the tests (runs on the CPU, no camera refinement, schedules
   shortened to match).
 
-All three read scenes with the ``cropnerf-data`` dataparser and bind the viewer
+All three draw half of each batch's rays from around the masked crops
+(:class:`~cropnerf_ns.data.sampler.CropPixelSamplerConfig`; bolls cover about
+1-2% of a view, too few rays for the crop head when sampling uniformly), with
+importance-weighted colour loss, read scenes with the ``cropnerf-data``
+dataparser and bind the viewer
 to 127.0.0.1, in ``ns-train`` and in ``ns-viewer`` (pass
 ``--viewer.websocket-host 0.0.0.0`` to serve it to the network); every value can
 be overridden on the ``ns-train`` command line.
@@ -28,6 +32,7 @@ from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
 
 from cropnerf_ns.data.dataparser import CropDataParserConfig
 from cropnerf_ns.data.dataset import CropDataset
+from cropnerf_ns.data.sampler import CropPixelSamplerConfig
 from cropnerf_ns.model.model import CropNerfModelConfig
 from cropnerf_ns.model.trainer_config import VIEWER_HOST, LoopbackTrainerConfig
 
@@ -37,6 +42,7 @@ def _trainer(
     model: CropNerfModelConfig,
     iterations: int,
     rays_per_batch: int,
+    crop_fraction: float = CropPixelSamplerConfig.crop_fraction,
     lr_decay_steps: int = 200000,
     camera_decay_steps: int = 5000,
     **trainer_args,
@@ -51,6 +57,7 @@ def _trainer(
                 dataparser=CropDataParserConfig(),
                 train_num_rays_per_batch=rays_per_batch,
                 eval_num_rays_per_batch=4096,
+                pixel_sampler=CropPixelSamplerConfig(crop_fraction=crop_fraction),
             ),
             model=model,
         ),

@@ -18,8 +18,8 @@ SMALL_SCENE = SceneConfig(num_views=30, width=320, height=240, seed=0)
 
 TRAINING_SCENE = SceneConfig(num_views=40, width=320, height=240, seed=0)
 """The default cotton plant (20 bolls, about 1.8% of a view) seen by 40 cameras; nerfstudio's split holds out 4."""
-TRAINING_ITERATIONS = 2000
-"""The CPU preset's own schedule (``cropnerf-cpu``)."""
+TRAINING_ITERATIONS = 1000
+"""Half the CPU preset's schedule, to keep the suite's one training within a few minutes on 2 cores."""
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 """One thread per process: the trainer and nerfstudio's data process then share 2 cores without thrashing."""

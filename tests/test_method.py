@@ -17,6 +17,7 @@ from PIL import Image
 
 import cropnerf_ns
 from cropnerf_ns.data.dataset import UNKNOWN
+from cropnerf_ns.data.sampler import RAY_WEIGHT
 
 BIN = Path(sys.executable).parent
 W, H = 32, 24
@@ -115,6 +116,9 @@ def test_the_presets_ship_inside_the_package() -> None:
     assert METHODS["cropnerf"][0].max_num_iterations == 30000
     assert all(config.viewer.websocket_host == "127.0.0.1" for config, _ in METHODS.values())
     assert METHODS["cropnerf-cpu"][0].machine.device_type == "cpu"
+    from cropnerf_ns.data.sampler import CropPixelSamplerConfig
+
+    assert all(isinstance(c.pipeline.datamanager.pixel_sampler, CropPixelSamplerConfig) for c, _ in METHODS.values())
 
 
 def test_an_installed_wheel_finds_the_presets(tmp_path: Path) -> None:
@@ -241,9 +245,25 @@ def test_the_crop_loss_trains_only_the_crop_head_and_ignores_unmasked_pixels() -
     assert loss > 0
     loss.backward()
     assert model.field.mlp_crop.parameters().__next__().grad.abs().sum() > 0
+    assert model.field.crop_encoding.parameters().__next__().grad.abs().sum() > 0  # the head's own grid learns
     assert all(p.grad is None or not p.grad.any() for p in model.field.mlp_base.parameters())
     unknown = {"image": batch["image"], "crop_mask": torch.full_like(truth, UNKNOWN)}
     assert model.get_loss_dict(outputs, unknown, model.get_metrics_dict(outputs, unknown))["crop_loss"] == 0
+
+
+def test_the_colour_loss_is_weighted_by_the_samplers_importance_weights() -> None:
+    torch.manual_seed(0)
+    model = build_model()
+    model.train()
+    outputs = model(ray_bundle())
+    batch = {"image": torch.rand(64, 3), "crop_mask": torch.zeros(64, 1, dtype=torch.uint8)}
+    plain = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))["rgb_loss"]
+    ones = {**batch, RAY_WEIGHT: torch.ones(64, 1)}
+    assert float(model.get_loss_dict(outputs, ones, model.get_metrics_dict(outputs, ones))["rgb_loss"]) == pytest.approx(float(plain))
+    only_first = {**batch, RAY_WEIGHT: torch.cat([torch.ones(1, 1), torch.zeros(63, 1)])}
+    weighted = model.get_loss_dict(outputs, only_first, model.get_metrics_dict(outputs, only_first))["rgb_loss"]
+    expected = float(((outputs["rgb"][0] - batch["image"][0]) ** 2).mean())
+    assert float(weighted) == pytest.approx(expected, rel=1e-4)
 
 
 def test_lpips_is_built_only_from_weights_on_disk_and_stays_out_of_checkpoints(tmp_path: Path, monkeypatch, capsys) -> None:
@@ -289,3 +309,50 @@ def test_weights_only_loading_accepts_nerfstudio_optimizer_state(tmp_path: Path)
     allow_nerfstudio_checkpoints()
     loaded = torch.load(tmp_path / "step.ckpt", map_location="cpu", weights_only=True)
     assert loaded["optimizers"]["param_groups"][0]["lr"] == pytest.approx(1e-2)
+
+
+# --- crop-aware ray sampling --------------------------------------------------------------------
+
+
+def sampler_batch() -> dict:
+    """Three 40x60 views: a 4x4 crop in view 0, no crop in view 1, view 2 unmasked."""
+    crop_mask = torch.zeros(3, 40, 60, 1, dtype=torch.uint8)
+    crop_mask[0, 10:14, 20:24] = 1
+    crop_mask[2] = UNKNOWN
+    return {"image": torch.rand(3, 40, 60, 3), "crop_mask": crop_mask, "image_idx": torch.tensor([5, 6, 7])}
+
+
+def test_the_crop_sampler_draws_its_share_from_the_dilated_crops_and_repeats_itself() -> None:
+    from cropnerf_ns.data.sampler import CropPixelSamplerConfig, crop_region
+
+    batch = sampler_batch()
+    region = crop_region(batch["crop_mask"], dilation=0.03)  # 0.03 * 72 px diagonal = 2 px around the crop
+    assert int(region.sum()) == 8 * 8 and bool(region[0, 8:16, 18:26].all())
+    config = CropPixelSamplerConfig(crop_fraction=0.25, crop_dilation=0.03, seed=3)
+    rays = config.setup(num_rays_per_batch=4000).sample(batch)
+    c, y, x = (rays["indices"][:, i] for i in range(3))
+    in_region = (c == 5) & (y >= 8) & (y < 16) & (x >= 18) & (x < 26)
+    uniform_share = 64 / (3 * 40 * 60)
+    assert abs(float(in_region.float().mean()) - (0.25 + 0.75 * uniform_share)) < 0.01
+    assert set(c.tolist()) == {5, 6, 7}  # camera indices of the dataset, all views still sampled
+    assert torch.equal(rays["crop_mask"][:, 0], batch["crop_mask"][c - 5, y, x, 0])
+    again = config.setup(num_rays_per_batch=4000).sample(batch)
+    assert torch.equal(again["indices"], rays["indices"])
+    # importance weights make a per-ray mean what uniform sampling would give: here the region's share
+    weights = rays[RAY_WEIGHT][:, 0]
+    assert float(weights.mean()) == pytest.approx(1.0)
+    assert float((weights * in_region.float()).mean()) == pytest.approx(uniform_share, rel=0.1)
+    uniform = CropPixelSamplerConfig(crop_fraction=0.0).setup(num_rays_per_batch=4000).sample(batch)
+    u = uniform["indices"]
+    assert float(((u[:, 0] == 5) & (u[:, 1] >= 8) & (u[:, 1] < 16) & (u[:, 2] >= 18) & (u[:, 2] < 26)).float().mean()) < 0.01
+
+
+def test_the_crop_sampler_without_masks_samples_uniformly_and_refuses_bad_shares() -> None:
+    from cropnerf_ns.data.sampler import CropPixelSamplerConfig
+
+    batch = sampler_batch()
+    batch["crop_mask"][:] = UNKNOWN
+    rays = CropPixelSamplerConfig(crop_fraction=1.0).setup(num_rays_per_batch=3000).sample(batch)
+    assert torch.bincount(rays["indices"][:, 0] - 5).min() > 800
+    with pytest.raises(SystemExit, match="crop-fraction must be within 0-1"):
+        CropPixelSamplerConfig(crop_fraction=1.5).setup(num_rays_per_batch=10)

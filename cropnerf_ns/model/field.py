@@ -1,9 +1,14 @@
 """Nerfacto's field plus the crop head ``F_s : x -> logit`` (method.md section 1).
 
-The head reads the density network's geometric feature (a function of the
-position only, never of the view direction) with its gradient detached, so the
-semantic loss cannot bend the geometry. Design as in FruitNeRF: two hidden
-layers of 64 units, one output logit per sample.
+The head reads the density network's geometric feature with its gradient
+detached, so the semantic loss cannot bend the geometry (FruitNeRF's design:
+two hidden layers of 64 units, one output logit per sample), and, beside it, a
+small hash-grid encoding of the position of its own. Both are functions of the
+position only, never of the view direction. With crop-aware ray sampling
+on the default cotton scene, the own grid raised the CPU preset's held-out
+crop IoU after 500 iterations from 0.050 (geometric feature alone) to 0.086
+(``benchmarks/results/crop_iou.md``); both are far from a usable crop field,
+which the CPU preset's coarse geometry around the bolls still limits.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.field_components.encodings import HashEncoding
 from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.field_components.mlp import MLP
 from nerfstudio.fields.nerfacto_field import NerfactoField
@@ -37,6 +43,9 @@ class CropField(NerfactoField):
     Args:
         crop_hidden_dim: width of the crop head's hidden layers.
         crop_num_hidden_layers: number of hidden layers of the crop head.
+        crop_num_levels: levels of the crop head's own hash grid (0: geometric feature only).
+        crop_max_res: finest resolution of that grid, in cells across the (contracted) scene.
+        crop_log2_hashmap_size: log2 of that grid's table size per level.
         implementation: ``"tcnn"`` or ``"torch"``, as for the rest of the field.
         kwargs: everything else goes to :class:`NerfactoField` unchanged.
     """
@@ -46,12 +55,27 @@ class CropField(NerfactoField):
         *args,
         crop_hidden_dim: int = 64,
         crop_num_hidden_layers: int = 2,
+        crop_num_levels: int = 8,
+        crop_max_res: int = 1024,
+        crop_log2_hashmap_size: int = 17,
         implementation: Literal["tcnn", "torch"] = "tcnn",
         **kwargs,
     ) -> None:
         super().__init__(*args, implementation=implementation, **kwargs)
+        self.crop_encoding = (
+            HashEncoding(
+                num_levels=crop_num_levels,
+                min_res=16,
+                max_res=crop_max_res,
+                log2_hashmap_size=crop_log2_hashmap_size,
+                implementation=implementation,
+            )
+            if crop_num_levels > 0
+            else None
+        )
+        encoding_dim = self.crop_encoding.get_out_dim() if self.crop_encoding is not None else 0
         self.mlp_crop = MLP(
-            in_dim=self.geo_feat_dim,
+            in_dim=self.geo_feat_dim + encoding_dim,
             num_layers=crop_num_hidden_layers + 1,
             layer_width=crop_hidden_dim,
             out_dim=1,
@@ -81,6 +105,9 @@ class CropField(NerfactoField):
         outputs = super().get_outputs(ray_samples, density_embedding)
         assert density_embedding is not None
         feature = density_embedding.detach().view(-1, self.geo_feat_dim)
+        if self.crop_encoding is not None:
+            positions = self._sample_locations.detach().view(-1, 3)  # in [0, 1], as the density grid reads them
+            feature = torch.cat([feature, self.crop_encoding(positions).to(feature)], dim=-1)
         rgb = outputs[FieldHeadNames.RGB]
         outputs[CROP_LOGIT] = self.mlp_crop(feature).view(*rgb.shape[:-1], 1).to(rgb)
         return outputs

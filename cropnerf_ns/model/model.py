@@ -4,7 +4,10 @@ Adds to :class:`NerfactoModel`: the crop head of :class:`CropField`, its
 rendered probability (outputs ``crop_probability`` in [0, 1] and, outside
 training, ``crop_colormap`` for the viewer) and a binary cross-entropy loss
 against the semantic masks (``crop_mask`` in the batch: 0 background, 1 crop,
-:data:`UNKNOWN` where a view has no mask). Also makes Nerfacto usable offline
+:data:`UNKNOWN` where a view has no mask). Batches drawn by
+:class:`~cropnerf_ns.data.sampler.CropPixelSampler` carry per-ray importance
+weights; the colour loss is weighted by them, so the crop-heavy batches do not
+bias colour and density. Also makes Nerfacto usable offline
 and on any machine: LPIPS is built only when its AlexNet weights are already on
 disk, and ``implementation="auto"`` picks tiny-cuda-nn only where it can run.
 """
@@ -28,6 +31,7 @@ from nerfstudio.utils.external import TCNN_EXISTS
 from nerfstudio.utils.rich_utils import CONSOLE
 
 from cropnerf_ns.data.dataset import UNKNOWN
+from cropnerf_ns.data.sampler import RAY_WEIGHT
 from cropnerf_ns.model.field import CropField
 
 _EPS = 1e-6
@@ -44,6 +48,12 @@ class CropNerfModelConfig(NerfactoModelConfig):
     """Width of the crop head's hidden layers."""
     crop_num_hidden_layers: int = 2
     """Number of hidden layers of the crop head."""
+    crop_num_levels: int = 8
+    """Levels of the crop head's own hash-grid encoding of the position (0: the geometric feature alone)."""
+    crop_max_res: int = 1024
+    """Finest resolution of the crop head's grid, in cells across the contracted scene."""
+    crop_log2_hashmap_size: int = 17
+    """log2 of the crop head's hash table size per level."""
     implementation: Literal["auto", "tcnn", "torch"] = "auto"
     """Hash grid and MLP implementation; "auto" is tcnn when tiny-cuda-nn and CUDA are present, else torch."""
 
@@ -113,6 +123,9 @@ class CropNerfModel(NerfactoModel):
             CropField,
             crop_hidden_dim=self.config.crop_hidden_dim,
             crop_num_hidden_layers=self.config.crop_num_hidden_layers,
+            crop_num_levels=self.config.crop_num_levels,
+            crop_max_res=self.config.crop_max_res,
+            crop_log2_hashmap_size=self.config.crop_log2_hashmap_size,
         )
         with _replaced(nerfacto, "NerfactoField", crop_field), lpips_from_disk_only() as self.has_lpips:
             super().populate_modules()
@@ -131,6 +144,8 @@ class CropNerfModel(NerfactoModel):
 
     def get_loss_dict(self, outputs, batch, metrics_dict=None) -> Dict[str, Tensor]:
         loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
+        if self.training and RAY_WEIGHT in batch:
+            loss_dict["rgb_loss"] = self._weighted_rgb_loss(outputs, batch)
         if self.training and "crop_mask" in batch:
             target = batch["crop_mask"].to(self.device)
             known = (target != UNKNOWN).float()
@@ -139,6 +154,15 @@ class CropNerfModel(NerfactoModel):
             bce = -(truth * torch.log(p + _EPS) + (1.0 - truth) * torch.log(1.0 - p + _EPS))
             loss_dict["crop_loss"] = self.config.crop_loss_mult * (bce * known).sum() / known.sum().clamp_min(1.0)
         return loss_dict
+
+    def _weighted_rgb_loss(self, outputs: Dict[str, Tensor], batch: Dict[str, Tensor]) -> Tensor:
+        """Nerfacto's colour loss (mean squared error) with each ray weighted by the sampler's importance weight,
+        so colour and density are fitted as under uniform sampling while the crop loss sees the crop-heavy batch."""
+        pred_rgb, gt_rgb = self.renderer_rgb.blend_background_for_loss_computation(
+            pred_image=outputs["rgb"], pred_accumulation=outputs["accumulation"], gt_image=batch["image"].to(self.device)
+        )
+        weights = batch[RAY_WEIGHT].to(self.device)
+        return (weights * (gt_rgb - pred_rgb).square()).sum() / (weights.sum() * gt_rgb.shape[-1])
 
     def get_image_metrics_and_images(
         self, outputs: Dict[str, Tensor], batch: Dict[str, Tensor]
