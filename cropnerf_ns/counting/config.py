@@ -81,7 +81,10 @@ class CountingConfig:
     size_max_blocked: float = 0.35
     """... and at most this share of its rim may hide more of it (a leaf or a nearer crop in front)."""
     size_min_samples: int = 10
-    """Fewest such regions for a size estimate; with fewer, occluded regions are measured too."""
+    """Fewest such regions for a size estimate; with fewer (sparse masks), ``size_max_blocked`` is relaxed."""
+    size_blocked_step: float = 0.15
+    """... by this share of the rim per step (0.35, 0.5, 0.65, ... 1), so the least hidden regions still size
+    the crop: every hidden region reads small (on a lobed boll with 20 masked views, 0.79 of the truth)."""
 
     # cropnerf+: partition and merge, in instance diameters d.
     min_points_fraction: float = 0.25

@@ -4,7 +4,9 @@ Each masked view (up to ``size_views``, evenly spread) is rasterised with the
 superclusters; every mask region that the crop cloud explains, that is not cut
 by the image border and not hidden by a leaf or a nearer crop is one sample
 (:func:`cropnerf_ns.counting.evidence.mask_regions`: its area is the visible
-crop it holds, so a dilated or eroded mask boundary does not bias it). The
+crop it holds, so a dilated or eroded mask boundary does not bias it). With too
+few such regions (sparse masks), the rim limit is relaxed step by step, not
+dropped at once: partly hidden crops show only part of their silhouette. The
 samples are reduced by :func:`robust_diameter`, which neither fragments nor
 merged masks move far.
 """
@@ -34,20 +36,19 @@ def estimate_diameter(
     label connected crop pixels, not instances (:func:`robust_diameter`).
     """
     order = np.unique(np.linspace(0, len(cameras) - 1, min(config.size_views, len(cameras))).round().astype(int))
+    limits = np.r_[np.arange(config.size_max_blocked, 1.0, config.size_blocked_step), 1.0]
 
-    def measure(j: int, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def measure(j: int, mask: np.ndarray) -> list[np.ndarray]:
         view = rasterise_view(cameras[j], mask, clouds, config)
         if view is None:
-            return np.zeros(0), np.zeros(0)
-        diameters, clean = mask_regions(view, config.boundary_px, config.size_min_coverage, config.size_max_blocked)
-        _, any_rim = mask_regions(view, config.boundary_px, config.size_min_coverage, max_blocked=1.0)
-        return diameters[clean], diameters[any_rim]
+            return [np.zeros(0) for _ in limits]
+        pools = (mask_regions(view, config.boundary_px, config.size_min_coverage, limit) for limit in limits)
+        return [diameters[usable & np.isfinite(diameters) & (diameters > 0)] for diameters, usable in pools]
 
     measured = map_views(measure, order.tolist(), "instance size")
-    sizes = np.concatenate([m[0] for m in measured]) if measured else np.zeros(0)
-    if len(sizes) < config.size_min_samples:  # too few unoccluded instances: accept occluded ones too
-        sizes = np.concatenate([m[1] for m in measured]) if measured else np.zeros(0)
-    sizes = sizes[np.isfinite(sizes) & (sizes > 0)]
+    pools = [np.concatenate([m[k] for m in measured]) if measured else np.zeros(0) for k in range(len(limits))]
+    # the least hidden regions first: relax the rim limit only until there are enough of them
+    sizes = next((pool for pool in pools if len(pool) >= config.size_min_samples), pools[-1])
     if len(sizes) == 0:
         return fallback_diameter(clouds)
     return robust_diameter(sizes, semantic_only)
