@@ -36,15 +36,24 @@ The crop cloud comes from one of two sources (``crop_source``):
   added to the environment cloud.
 
 The default is ``"surface"``. Measured on the default cotton scene (CPU
-preset, 2000 iterations, 60k rays, crop field of that day): the surface
-cloud held 196 crop points, half of them within 5 mm of a true boll, and
-counted 4 of 20 (centroid precision 1.0); the volume cloud at the default
-2M grid positions held none (no position passed both the cell-opacity and
-the crop-probability bar at a grid step of about 4 mm), so it counted 0, and
-its export took three times as long (345 s against 117 s). Density-filtered
-sampling depends on a density bar that no scale-free rule fixed here; the
-surface cloud takes the surface where each ray's own opacity puts it, which
-is also where the counting module's z-buffer and mask votes look.
+preset, 2000 iterations), twice, with two versions of the crop field:
+
+- crop head on the geometric feature only (60k rays): surface cloud 196
+  crop points, count 4 of 20, centroid F1 0.33; volume cloud (2M grid
+  positions) no point at all, count 0, and three times the export time
+  (345 s against 117 s);
+- crop head with its own hash grid (100k rays): surface cloud 2937 crop
+  points, count 39 of 20, F1 0.10 (the field marks leaves as crop too);
+  volume cloud (1M positions) 240 points, 1% of them within 5 mm of a boll,
+  count 4, F1 0.00.
+
+Density-filtered sampling depends on a density bar (here the opacity of one
+grid cell) that no scale-free rule fixed: on the second model the true boll
+surfaces had a median density of 0.1 at their exact positions (the field's
+density peaks just in front of them), so the grid kept mostly other
+surfaces. The surface cloud takes the surface where each ray's own opacity
+puts it, which is also where the counting module's z-buffer and mask votes
+look.
 
 All lengths are scale-free (the box from the data, the grid cell from the
 point budget) and every output is in the transforms.json frame of the scene.
