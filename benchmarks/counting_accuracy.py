@@ -38,6 +38,7 @@ import open3d as o3d
 from PIL import Image
 from scipy.spatial import cKDTree
 
+from cropnerf_ns.cli._output import write_text_atomic
 from cropnerf_ns.counting import TUNABLE, VARIANTS, CountingConfig, count_instances
 from cropnerf_ns.data import load_scene
 from cropnerf_ns.data.normalisation import normalisation_scale
@@ -280,9 +281,7 @@ def main() -> None:
     sweep.add_argument("--size-scale", action="store_true", help="the estimated diameter x 0.5, 0.7, 1.4, 2")
     parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
                         help="override CountingConfig fields for every config (e.g. max_span=1.8)")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--output", type=Path, help="also write the tables (markdown) to this file")
-    parser.add_argument("--json", type=Path, help="also write every count to this file")
+    add_output_arguments(parser)
     args = parser.parse_args()
 
     overrides = {k: type(getattr(CountingConfig(), k))(v) for k, v in (kv.split("=", 1) for kv in args.set)}
@@ -314,13 +313,25 @@ def main() -> None:
     text = sweep_table(rows, config_names) if (args.sensitivity or args.size_scale) else table(rows, config_names)
     footer = (f"\n\n{len(rows)} counts over {len(specs) + len(blender)} scenes in {time.perf_counter() - start:.0f} s "
               f"(mean {np.mean([r['seconds'] for r in rows]):.1f} s per count)")
-    print(text + footer)
+    write_results(args, "counting_accuracy.py", text + footer, rows)
+
+
+def add_output_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--output`` and ``--json``, shared by the benchmarks that count many cases."""
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--output", type=Path, help="also write the tables (markdown) to this file")
+    parser.add_argument("--json", type=Path, help="also write every count to this file")
+
+
+def write_results(args: argparse.Namespace, script: str, text: str, records: list[dict]) -> None:
+    """Print ``text``; write it (headed by the command that made it) to ``--output`` and ``records`` to ``--json``."""
+    print(text)
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        command = " ".join(["python", "benchmarks/counting_accuracy.py", *sys.argv[1:]])
-        args.output.write_text(f"`{command}`\n{text}{footer}\n")
+        command = " ".join(["python", f"benchmarks/{script}", *sys.argv[1:]])
+        write_text_atomic(args.output, f"`{command}`\n\n{text}\n")
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+        write_text_atomic(args.json, json.dumps(records, indent=1))
 
 
 if __name__ == "__main__":

@@ -21,16 +21,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from counting_accuracy import BLENDER_DEV, Spec, ensure_scene, load_blender, load_generated
+from counting_accuracy import (
+    BLENDER_DEV,
+    Spec,
+    add_output_arguments,
+    ensure_scene,
+    load_blender,
+    load_generated,
+    write_results,
+)
 
-from cropnerf_ns.cli._output import write_text_atomic
 from cropnerf_ns.cli.pick_views import pick_views
 from cropnerf_ns.counting import CountingConfig, count_instances
 from cropnerf_ns.data import load_scene
@@ -165,9 +171,7 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="*", help="only these generated scenes (names of SPECS)")
     parser.add_argument("--blender-dev", nargs="*", default=[], metavar="CASE",
                         help="also these points-mode cases of ../shared/data/blender-dev")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--output", type=Path, help="also write the tables (markdown) to this file")
-    parser.add_argument("--json", type=Path, help="also write every count to this file")
+    add_output_arguments(parser)
     args = parser.parse_args()
     if any(n < 1 for n in args.views):
         parser.error("--views: every N must be at least 1")
@@ -194,13 +198,7 @@ def main() -> None:
     text = tables(rows, view_counts)
     footer = (f"\n\n{len(rows)} counts over {len(tasks)} cases in {time.perf_counter() - start:.0f} s "
               f"(mean {np.mean([r.seconds for r in rows]):.1f} s per count)")
-    print(text + footer)
-    if args.output:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
-        command = " ".join(["python", "benchmarks/sparse_masks.py", *sys.argv[1:]])
-        write_text_atomic(args.output, f"`{command}`\n\n{text}{footer}\n")
-    if args.json:
-        write_text_atomic(args.json, json.dumps([r.__dict__ for r in rows], indent=1))
+    write_results(args, "sparse_masks.py", text + footer, [r.__dict__ for r in rows])
 
 
 if __name__ == "__main__":
