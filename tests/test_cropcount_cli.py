@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 from PIL import Image
+from scipy import ndimage
 
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.cli._output import atomic_path
@@ -244,3 +246,16 @@ def test_console_script_exit_code_and_final_line(scene, tmp_path):
                          timeout=120)
     assert bad.returncode != 0 and "Traceback" not in bad.stdout + bad.stderr
     assert "none.ply" in bad.stdout
+
+
+def test_semantic_only_masks_are_counted_as_such_and_recorded(scene, tmp_path):
+    semantic = tmp_path / "semantic"
+    shutil.copytree(scene, semantic)
+    for path in sorted((semantic / "instances").glob("*.png")):
+        components, _ = ndimage.label(np.asarray(Image.open(path)) > 0, structure=np.ones((3, 3)))
+        Image.fromarray(components.astype(np.uint8)).save(path)
+    (semantic / "instances" / "masks.json").write_text(json.dumps({"format": "fruitnerf", "semantic_only": True}))
+    assert main(_args(semantic, tmp_path / "out", data=semantic)) == 0
+    result = json.loads((tmp_path / "out" / "count.json").read_text())
+    assert result["parameters"]["semantic_only_masks"] is True
+    assert 2 <= result["count"] <= 3  # the two touching spheres share a label in every view

@@ -139,7 +139,8 @@ def count_scene_points(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = count_instances(
-            crop, env, [v.camera for v in views], [v.load_mask for v in views], config, scale, report
+            crop, env, [v.camera for v in views], [v.load_mask for v in views], config, scale, report,
+            semantic_only=scene.semantic_only,
         )
     return result, scale
 
@@ -311,6 +312,7 @@ def _count_parameters(args: CropCountArgs, result: CountingResult, scale: float,
         "num_superclusters": result.num_superclusters,
         "total_subclusters": result.total_subclusters,
         "num_masked_views": len(scene.masked_views),
+        "semantic_only_masks": scene.semantic_only,
     }
 
 
