@@ -32,6 +32,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -101,8 +102,7 @@ def blender_cases() -> list[tuple[str, str]]:
         return []
     out = []
     for folder in sorted(p for p in BLENDER_DEV.iterdir() if (p / "crop.ply").is_file()):
-        preset = next((p for p in PRESETS if folder.name.endswith(p)), "moderate")
-        out.append((folder.name, preset))
+        out.append((folder.name, preset_of(folder.name)))
     return out
 
 
@@ -110,7 +110,7 @@ def load_blender(name: str) -> Case:
     folder = BLENDER_DEV / name
     scene = load_scene(folder)
     views = scene.masked_views
-    preset = next((p for p in PRESETS if name.endswith(p)), "moderate")
+    preset = preset_of(name)
     poses = np.stack([v.camera.camera_to_world for v in scene.views])
     return Case(
         name=name, split="blender-dev", truth=json.loads((folder / "gt.json").read_text())["count"],
@@ -302,18 +302,29 @@ def main() -> None:
         ensure_scene(args.cache_dir, spec)
     tasks = [(str(args.cache_dir), "generated", s, presets, d, configs) for s in specs for d in degradations]
     tasks += [(str(args.cache_dir), "blender", n, presets, "none", configs) for n in blender]
-    rows: list[dict] = []
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for part in pool.map(run_case, tasks):
-            rows.extend(part)
-            for r in part:
-                print(f"{r['split']:12s} {r['scene']:24s} {r['preset']:9s} {r['config']:28s} "
-                      f"truth {r['truth']:4d} count {r['count']:4d}", flush=True)
+    rows = map_cases(run_case, tasks, args.workers, lambda r: f"{r['split']:12s} {r['scene']:24s} {r['preset']:9s} "
+                     f"{r['config']:28s} truth {r['truth']:4d} count {r['count']:4d}")
     config_names = [n for n, _, _ in configs]
     text = sweep_table(rows, config_names) if (args.sensitivity or args.size_scale) else table(rows, config_names)
     footer = (f"\n\n{len(rows)} counts over {len(specs) + len(blender)} scenes in {time.perf_counter() - start:.0f} s "
               f"(mean {np.mean([r['seconds'] for r in rows]):.1f} s per count)")
     write_results(args, "counting_accuracy.py", text + footer, rows)
+
+
+def map_cases(work: Callable[[tuple], list], tasks: list[tuple], workers: int, line: Callable[[object], str]) -> list:
+    """``work`` over ``tasks`` in ``workers`` processes, printing ``line(row)`` for every row as it comes."""
+    rows: list = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for part in pool.map(work, tasks):
+            rows.extend(part)
+            for row in part:
+                print(line(row), flush=True)
+    return rows
+
+
+def preset_of(case: str) -> str:
+    """The mask preset of a blender-dev case: its name's suffix (``rgb_cotton_42_moderate`` is moderate)."""
+    return next((p for p in PRESETS if case.endswith(p)), "moderate")
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:

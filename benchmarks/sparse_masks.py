@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +33,8 @@ from counting_accuracy import (
     ensure_scene,
     load_blender,
     load_generated,
+    map_cases,
+    preset_of,
     write_results,
 )
 
@@ -185,16 +186,11 @@ def main() -> None:
     for spec in dict.fromkeys(s for s, _ in specs):  # render missing scenes first, one at a time
         ensure_scene(args.cache_dir, spec)
     tasks = [(str(args.cache_dir), "generated", s, p, view_counts) for s, p in specs]
-    tasks += [(str(args.cache_dir), "blender", c, next((p for p in ("clean", "moderate", "severe", "oversplit")
-                                                        if c.endswith(p)), "moderate"), view_counts)
-              for c in args.blender_dev]
-    rows: list[Row] = []
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for part in pool.map(run_case, tasks):
-            rows.extend(part)
-            for r in part:
-                print(f"{r.scene:22s} {r.preset:9s} {r.selection:6s} N={r.views:3d} truth {r.truth:4d} count "
-                      f"{r.count:4d}  d x{r.diameter_ratio:.2f}  gap {r.largest_gap_deg:3.0f} deg", flush=True)
+    tasks += [(str(args.cache_dir), "blender", c, preset_of(c), view_counts) for c in args.blender_dev]
+    rows: list[Row] = map_cases(
+        run_case, tasks, args.workers, lambda r: f"{r.scene:22s} {r.preset:9s} {r.selection:6s} N={r.views:3d} "
+        f"truth {r.truth:4d} count {r.count:4d}  d x{r.diameter_ratio:.2f}  gap {r.largest_gap_deg:3.0f} deg",
+    )
     text = tables(rows, view_counts)
     footer = (f"\n\n{len(rows)} counts over {len(tasks)} cases in {time.perf_counter() - start:.0f} s "
               f"(mean {np.mean([r.seconds for r in rows]):.1f} s per count)")
