@@ -274,7 +274,7 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
 def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_px: float) -> tuple[np.ndarray, ...]:
     """One view's row of :class:`Evidence`: ``(projected, visible, label, label_area, region_area, region_diameter)``.
 
-    ``boundary_px``: the mask boundary error tolerated when sizing regions (:func:`mask_regions`).
+    ``boundary_px``: the mask boundary error tolerated when sizing regions (:func:`region_diameters`).
     """
     cells = np.flatnonzero(view.visible)
     owner = view.owner[cells]
@@ -294,19 +294,38 @@ def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_px: float)
         last = np.flatnonzero(np.r_[subs[1:] != subs[:-1], True])
         label[subs[last]] = labs[last]
         label_area[subs[last]] = counts[last]
-        diameters, _ = mask_regions(view, boundary_px)
+        diameters, _ = region_diameters(view, boundary_px)
         region[subs[last]] = np.nan_to_num(diameters[labs[last]])
         region_area[subs[last]] = np.bincount(labels[fg], minlength=span)[labs[last]]
     return view.projected, visible, label, label_area, region_area, region
 
 
+def region_diameters(view: ViewRaster, boundary_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """World equivalent diameter of the crop under each mask label, and that crop's median depth (NaN: none).
+
+    See :func:`mask_regions` for how a region's area and diameter are measured.
+    """
+    labels = view.labels.astype(np.int64)
+    span = int(labels.max(initial=0)) + 1
+    lab2d = labels.reshape(view.grid.height, view.grid.width)
+    explained = np.bincount(labels, weights=view.visible, minlength=span)
+    if span > 1:
+        gap, (rows, cols) = ndimage.distance_transform_edt(lab2d == 0, return_indices=True)
+        near = (view.visible.reshape(lab2d.shape) & (lab2d == 0) & (gap <= boundary_px / view.grid.cell)).ravel()
+        explained += np.bincount(lab2d[rows, cols].ravel()[near], minlength=span)
+    vis = view.visible & (labels > 0)
+    depth = _median_by_group(labels[vis], view.owner_depth[vis], span)
+    angular = 2.0 * np.sqrt(explained * view.grid.cell**2 / np.pi) / view.focal
+    return angular * depth / np.maximum(1.0 - angular / 2.0, 1e-3), depth
+
+
 def mask_regions(
-    view: ViewRaster, boundary_px: float, min_coverage: float = 0.3, max_blocked: float = 0.35
-) -> tuple[np.ndarray, np.ndarray]:
+    view: ViewRaster, boundary_px: float, min_coverage: float = 0.3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World equivalent diameter of the crop each mask label of the view holds, and whether it is a clean measure.
 
-    Returns ``(diameter, usable)``, indexed by label (NaN where no crop is seen
-    under a label). A label's area is not its mask area but the visible crop
+    Returns ``(diameter, usable, blocked)``, indexed by label (diameter NaN where
+    no crop is seen under a label). A label's area is not its mask area but the visible crop
     cells it explains: those under it, plus the unlabelled visible crop cells
     within ``boundary_px`` pixels of it (given to the nearest label). A dilated
     mask then adds no area beyond the crop, and an eroded one loses none, so a
@@ -315,33 +334,24 @@ def mask_regions(
     front-surface depth ``z`` of the crop under the label gives
     ``d = a z / (1 - a / 2)`` (the silhouette lies half a diameter behind the
     front surface). ``usable`` marks labels that do not touch the image border
-    (truncated), have at least ``min_coverage`` of their mask cells on visible
-    crop points (the cloud explains the mask) and at most ``max_blocked`` of
-    the cells around them where more of the instance could hide (an occluded
-    crop shows only part of its silhouette).
+    (truncated) and have at least ``min_coverage`` of their mask cells on
+    visible crop points (the cloud explains the mask); ``blocked`` is the share
+    of the cells around each region where more of the instance could hide (an
+    occluded crop shows only part of its silhouette).
     """
     labels = view.labels.astype(np.int64)
     span = int(labels.max(initial=0)) + 1
     lab2d = labels.reshape(view.grid.height, view.grid.width)
     area = np.bincount(labels, minlength=span)
     covered = np.bincount(labels, weights=view.visible, minlength=span)
-    explained = covered.copy()
-    if span > 1:
-        gap, (rows, cols) = ndimage.distance_transform_edt(lab2d == 0, return_indices=True)
-        near = (view.visible.reshape(lab2d.shape) & (lab2d == 0) & (gap <= boundary_px / view.grid.cell)).ravel()
-        explained += np.bincount(lab2d[rows, cols].ravel()[near], minlength=span)
-    border = np.unique(np.r_[lab2d[0], lab2d[-1], lab2d[:, 0], lab2d[:, -1]])
-    vis = view.visible & (labels > 0)
-    depth = _median_by_group(labels[vis], view.owner_depth[vis], span)
-    angular = 2.0 * np.sqrt(explained * view.grid.cell**2 / np.pi) / view.focal
-    diameter = angular * depth / np.maximum(1.0 - angular / 2.0, 1e-3)
+    diameter, depth = region_diameters(view, boundary_px)
     usable = (area > 0) & (covered >= min_coverage * np.maximum(area, 1)) & np.isfinite(diameter)
+    usable[0] = False
+    usable[np.unique(np.r_[lab2d[0], lab2d[-1], lab2d[:, 0], lab2d[:, -1]])] = False
     crop_depth = np.where(view.owner >= 0, view.owner_depth, np.nan)
     front = np.nan_to_num(depth - 0.5 * diameter, nan=np.inf)
-    usable &= _ring_blocked(lab2d, (view.owner >= 0) & ~view.visible, crop_depth, front, span) <= max_blocked
-    usable[0] = False
-    usable[border] = False
-    return diameter, usable
+    blocked = _ring_blocked(lab2d, (view.owner >= 0) & ~view.visible, crop_depth, front, span)
+    return diameter, usable, blocked
 
 
 def _ring_blocked(

@@ -42,8 +42,9 @@ def estimate_diameter(
         view = rasterise_view(cameras[j], mask, clouds, config)
         if view is None:
             return [np.zeros(0) for _ in limits]
-        pools = (mask_regions(view, config.boundary_px, config.size_min_coverage, limit) for limit in limits)
-        return [diameters[usable & np.isfinite(diameters) & (diameters > 0)] for diameters, usable in pools]
+        diameters, usable, blocked = mask_regions(view, config.boundary_px, config.size_min_coverage)
+        usable &= np.isfinite(diameters) & (diameters > 0)
+        return [diameters[usable & (blocked <= limit)] for limit in limits]
 
     measured = map_views(measure, order.tolist(), "instance size")
     pools = [np.concatenate([m[k] for m in measured]) if measured else np.zeros(0) for k in range(len(limits))]
