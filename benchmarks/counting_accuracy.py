@@ -192,7 +192,7 @@ def run_case(task: tuple) -> list[dict]:
             if factor is not None:
                 if estimated is None:
                     estimated = count_instances(case.crop, case.env, case.cameras, masks, config, case.scale)
-                config = replace(config, instance_diameter=factor * estimated.instance_diameter)
+                config = replace(config, instance_diameter=factor * estimated.diameter_passes[0])
             start = time.perf_counter()
             result = count_instances(case.crop, case.env, case.cameras, masks, config, case.scale)
             rows.append(dict(scene=case.name, split=case.split, preset=preset, degradation=degradation,
@@ -262,7 +262,8 @@ def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
         value = getattr(default, name)
         for f in (0.7, 1.3):
             moved = type(value)(round(value * f)) if isinstance(value, int) else value * f
-            if name in ("size_min_coverage", "size_max_blocked", "min_support", "min_ownership", "min_seen_area"):
+            if name in ("size_min_coverage", "size_max_blocked", "size_landing", "min_support", "min_ownership",
+                        "min_seen_area"):
                 moved = min(moved, 1.0)
             configs.append((f"{name} x{f}", replace(default, **{name: moved}), None))
     return configs

@@ -1,4 +1,5 @@
-"""cropnerf+'s instance size: the statistic, the boundary tolerance and the known-diameter override."""
+"""cropnerf+'s instance size: the statistic, the boundary tolerance, the known-diameter override and the check of a
+size against the partition it cuts."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import pytest
 
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
-from cropnerf_ns.counting.size import robust_diameter
+from cropnerf_ns.counting.size import corrected_size, extent_diameter, instance_extents, robust_diameter
 
 RNG_SEED = 3
 
@@ -86,3 +87,26 @@ def test_every_tunable_parameter_is_validated_and_recorded():
             CountingConfig(**{name: -1})
     with pytest.raises(ValueError, match="instance_diameter"):
         CountingConfig(instance_diameter=0.0)
+
+
+def test_extent_diameter_of_a_sampled_sphere_is_its_diameter_and_instances_are_measured_apart():
+    rng = np.random.default_rng(RNG_SEED)
+    small, large = sphere_points((0, 0, 0), 0.5, 0.02, rng), sphere_points((3, 0, 0), 1.0, 0.04, rng)
+    assert extent_diameter(large) == pytest.approx(2.0, rel=0.03)
+    points = np.concatenate([small, large, [[9.0, 9.0, 9.0]]])
+    labels = np.r_[np.full(len(small), 4), np.full(len(large), 1), -1]
+    assert sorted(instance_extents(points, labels)) == pytest.approx([1.0, 2.0], rel=0.03)
+
+
+def test_a_partition_inconsistent_with_its_size_asks_for_another():
+    config = CountingConfig()
+    rng = np.random.default_rng(RNG_SEED)
+    # consistent: right sizes read 0.9 to 1.3 (lobed, elongated crops, severe masks)
+    for ratio in (0.9, 1.0, 1.3):
+        assert corrected_size(1.0, rng.normal(ratio, 0.05, 50), config) is None
+    # pieces of crops read about 1.45 the size assumed: the crop is at least that much larger again
+    assert corrected_size(0.5, rng.normal(0.73, 0.05, 200), config) == pytest.approx(1.07, rel=0.05)
+    # with twice the size, single crops (1) and merged pairs (2): the smaller instances give the size
+    extents = np.r_[rng.normal(1.0, 0.05, 60), rng.normal(2.0, 0.1, 40)]
+    assert corrected_size(2.0, extents, config) == pytest.approx(1.0, rel=0.1)
+    assert corrected_size(1.0, np.zeros(0), config) is None

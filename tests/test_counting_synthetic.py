@@ -80,3 +80,20 @@ def test_the_size_estimate_is_near_the_true_diameter_and_a_known_one_counts_righ
     assert estimated == pytest.approx(extent, rel=0.15)
     known = count_instances(crop, env, cameras, masks, CountingConfig(instance_diameter=extent), scale)
     assert abs(known.count - truth) <= 1
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_a_size_wrong_by_half_or_twice_changes_the_count_by_at_most_15_percent(scenes, name):
+    # issue 7: the estimate from the masks is scaled by 0.5 and 2 (as benchmarks/counting_accuracy.py
+    # --size-scale does). The partition measures its instances, finds them inconsistent with the size it was
+    # given (crops in pieces, or pairs merged) and re-runs with their size.
+    _, crop, env, cameras, masks, scale, _ = scenes[name]
+    base = count_instances(crop, env, cameras, masks, CountingConfig(), scale)
+    estimate = base.diameter_passes[0]
+    for factor in (0.5, 2.0):
+        scaled = count_instances(crop, env, cameras, masks, CountingConfig(instance_diameter=factor * estimate), scale)
+        assert scaled.diameter_passes[0] == pytest.approx(factor * estimate)
+        assert abs(scaled.count - base.count) <= 0.15 * base.count, (factor, scaled.count, base.count)
+    # without the check (one partition, the size taken as given) half the size cuts crops in pieces
+    once = CountingConfig(instance_diameter=0.5 * estimate, size_passes=1)
+    assert count_instances(crop, env, cameras, masks, once, scale).count > 1.5 * base.count

@@ -31,9 +31,13 @@ VARIANTS: tuple[str, ...] = get_args(Variant)
 PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 """The variants of the paper's ablation table; they use ``num_subclusters`` (K)."""
 
-_FRACTIONS = ("size_min_coverage", "size_max_blocked", "min_support", "min_ownership", "min_seen_area")
+_FRACTIONS = (
+    "size_min_coverage", "size_max_blocked", "size_landing", "min_support", "min_ownership", "min_seen_area"
+)
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
-_AT_LEAST_ONE = ("dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width")
+_AT_LEAST_ONE = (
+    "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes"
+)
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,21 @@ class CountingConfig:
     size_blocked_step: float = 0.15
     """... by this share of the rim per step (0.35, 0.5, 0.65, ... 1), so the least hidden regions still size
     the crop: every hidden region reads small (on a lobed boll with 20 masked views, 0.79 of the truth)."""
+    size_tolerance: float = 0.2
+    """After each partition its instances are measured (median extent, :func:`cropnerf_ns.counting.size.
+    instance_extents`). Smaller than the diameter it assumed by more than a factor ``1 + size_tolerance``, they
+    are whole crops and merged pairs of a smaller size: it re-runs with a smaller size. Right sizes read 0.9 to
+    1.3 of the assumed one, twice the true size about 0.55."""
+    size_landing: float = 0.25
+    """... the quantile of the instances' extents taken then: the smaller instances are the single crops."""
+    size_pieces: float = 0.35
+    """Instances larger than the assumed diameter by more than a factor ``1 + size_pieces`` are pieces of crops
+    (about 1.45 at half the true size): it re-runs with a larger size
+    (:func:`cropnerf_ns.counting.size.corrected_size`). Right sizes read at most 1.3 (lobed and elongated crops
+    extend beyond their mask-equivalent diameter, severe masks shrink the estimate)."""
+    size_passes: int = 3
+    """Most partitions per count: from half or twice the true size one re-run settles it, a second one catches an
+    overshoot; the last partition is kept if none agrees."""
 
     # cropnerf+: partition and merge, in instance diameters d.
     min_points_fraction: float = 0.25

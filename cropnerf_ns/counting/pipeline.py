@@ -17,7 +17,13 @@ scale-free and with no per-crop parameter:
    (:mod:`cropnerf_ns.counting.size`). Subclusters
    are about ``subcluster_size * d`` across (k-means started from the occupied
    voxels of that side), so their number follows the supercluster's extent
-   instead of a fixed K that caps the count of chained clusters.
+   instead of a fixed K that caps the count of chained clusters. The
+   partition then measures ``d`` against the 3D extent of the instances it
+   found and re-runs with a corrected size when they disagree (crops cut in
+   pieces read larger than ``1 + size_pieces`` times ``d``, whole crops and
+   merged pairs smaller than ``d / (1 + size_tolerance)``;
+   :func:`cropnerf_ns.counting.size.corrected_size`), so a size wrong by
+   half or twice costs a re-run, not a multiplied count.
 2. *Votes by real visibility*: a view votes on a pair only with labels that
    hold a majority of each subcluster's visible area, weighted by both
    reliabilities (``r = v c``); a same-label vote counts less when the mask
@@ -64,7 +70,7 @@ from cropnerf_ns.counting.partition import (
     voxel_subclusters,
 )
 from cropnerf_ns.counting.refine import resolve_fragments
-from cropnerf_ns.counting.size import estimate_diameter
+from cropnerf_ns.counting.size import corrected_size, estimate_diameter, extent_diameter, instance_extents
 from cropnerf_ns.data.cameras import Camera
 
 MaskSource = Union[np.ndarray, Callable[[], np.ndarray]]
@@ -92,7 +98,8 @@ class InstanceStats:
     bbox_min: np.ndarray
     bbox_max: np.ndarray
     diameter: float
-    """Equivalent diameter: mean of the two largest principal extents (5-95 % range / 0.9, exact for a sphere)."""
+    """Equivalent diameter (:func:`cropnerf_ns.counting.size.extent_diameter`): mean of the two largest principal
+    extents (5-95 % range / 0.9, exact for a sphere)."""
 
 
 @dataclass(frozen=True)
@@ -106,7 +113,10 @@ class CountingResult:
     num_superclusters: int = 0
     total_subclusters: int = 0
     instance_diameter: float | None = None
-    """cropnerf+: the diameter estimated from the masks (scene units); None for the paper variants."""
+    """cropnerf+: the instance diameter the count used (scene units); None for the paper variants."""
+    diameter_passes: tuple[float, ...] = ()
+    """cropnerf+: the diameter of every partition, in order: the estimate from the masks (or
+    ``config.instance_diameter``), then each size the previous partition's instances measured."""
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -172,27 +182,67 @@ def count_instances(
     env_local = env_local[order]
     env_footprint = local_spacing(env_local, env_spacing)
 
+    clouds = Clouds(
+        points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
+    )
     diameter = None
     if config.variant == "cropnerf+":
-        probe = Clouds(
-            points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
-        )
         diameter = config.instance_diameter or estimate_diameter(
-            cameras, probe, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report),
+            cameras, clouds, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report),
             semantic_only,
         )
+    passes: list[float] = []
+    for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
+        point_label, num_super, num_sub = _partition(cameras, masks, clouds, eps, diameter, config, report)
+        if diameter is None:
+            break
+        passes.append(diameter)
+        diameter = corrected_size(diameter, instance_extents(points, point_label), config)
+        if diameter is None:
+            break
+    diameter = passes[-1] if passes else None
+    labels = np.full(n_input, -1, dtype=np.int64)
+    labels[kept] = point_label
+    labels = _renumber(labels)
+    instances = _instance_stats(crop, labels)
+    notes = () if instances else ("no instance found: count 0",)
+    for note in notes:
+        warnings.warn(note, stacklevel=2)
+    return CountingResult(
+        count=len(instances),
+        labels=labels,
+        instances=instances,
+        config=config,
+        num_superclusters=num_super,
+        total_subclusters=num_sub,
+        instance_diameter=diameter,
+        diameter_passes=tuple(passes),
+        warnings=notes,
+    )
+
+
+def _partition(
+    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, eps: float, diameter: float | None,
+    config: CountingConfig, report: Progress,
+) -> tuple[np.ndarray, int, int]:
+    """Instance per point of ``clouds.crop`` (-1 = dropped), superclusters and subclusters, for one diameter.
+
+    ``clouds.subcluster`` holds the DBSCAN superclusters; cropnerf+ regroups them
+    and cuts subclusters of ``subcluster_size * diameter``, the paper variants
+    cut K k-means subclusters per supercluster.
+    """
+    points, groups, num_super = clouds.crop, clouds.subcluster, clouds.num_subclusters
+    if diameter is not None:
         groups = superclusters(points, max(eps, config.regroup * diameter), 1)
         num_super = int(groups.max()) + 1
-        sub = _subclusters(points, groups, num_super, config, crop_spacing, side=config.subcluster_size * diameter)
+        side = config.subcluster_size * diameter
     else:
-        sub = _subclusters(points, groups, num_super, config, crop_spacing, side=None)
+        side = None
+    sub = _subclusters(points, groups, num_super, config, clouds.crop_spacing, side=side)
     num_sub = int(sub.max()) + 1
     sub_group = np.zeros(num_sub, dtype=np.int64)
     sub_group[sub] = groups
-
-    clouds = Clouds(
-        points, sub, num_sub, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
-    )
+    clouds = replace(clouds, subcluster=sub, num_subclusters=num_sub)
     evidence = _gather_evidence(cameras, masks, clouds, config, report)
     if not evidence.projected.any():
         raise CountingError(
@@ -211,24 +261,7 @@ def count_instances(
         keep = local >= 0
         community[members[keep]] = local[keep] + next_id
         next_id += int(local.max(initial=-1)) + 1
-    point_label = community[sub]
-    labels = np.full(n_input, -1, dtype=np.int64)
-    labels[kept] = point_label
-    labels = _renumber(labels)
-    instances = _instance_stats(crop, labels)
-    notes = () if instances else ("no instance found: count 0",)
-    for note in notes:
-        warnings.warn(note, stacklevel=2)
-    return CountingResult(
-        count=len(instances),
-        labels=labels,
-        instances=instances,
-        config=config,
-        num_superclusters=num_super,
-        total_subclusters=num_sub,
-        instance_diameter=diameter,
-        warnings=notes,
-    )
+    return community[sub], num_super, num_sub
 
 
 def check_points(points: np.ndarray, name: str) -> np.ndarray:
@@ -397,22 +430,14 @@ def _instance_stats(points: np.ndarray, labels: np.ndarray) -> tuple[InstanceSta
     stats = []
     for i in range(int(labels.max(initial=-1)) + 1):
         pts = points[labels == i]
-        centroid = pts.mean(axis=0)
-        diameter = 0.0
-        if len(pts) >= 3:
-            centred = pts - centroid
-            _, _, axes = np.linalg.svd(centred[:: max(1, len(pts) // 5000)], full_matrices=False)
-            proj = centred @ axes[:2].T
-            lo, hi = np.percentile(proj, [5, 95], axis=0)
-            diameter = float(np.mean(hi - lo) / 0.9)
         stats.append(
             InstanceStats(
                 id=i,
-                centroid=centroid,
+                centroid=pts.mean(axis=0),
                 num_points=len(pts),
                 bbox_min=pts.min(axis=0),
                 bbox_max=pts.max(axis=0),
-                diameter=diameter,
+                diameter=extent_diameter(pts),
             )
         )
     return tuple(stats)

@@ -9,6 +9,13 @@ few such regions (sparse masks), the rim limit is relaxed step by step, not
 dropped at once: partly hidden crops show only part of their silhouette. The
 samples are reduced by :func:`robust_diameter`, which neither fragments nor
 merged masks move far.
+
+The partition then checks the size it was cut with against the 3D extent of
+the instances it found (:func:`instance_extents`, :func:`corrected_size`), a
+cue the masks do not bias: cut with half the true diameter, every crop comes
+out in pieces whose extent is well above the size assumed; cut with twice
+it, most instances are still single crops, well below it. The count re-runs
+with the corrected size (at most ``size_passes`` partitions in all).
 """
 
 from __future__ import annotations
@@ -77,3 +84,49 @@ def fallback_diameter(clouds: Clouds) -> float:
     """With no usable mask region: the median extent of the groups of ``clouds`` (superclusters)."""
     extents = [np.ptp(clouds.crop[clouds.subcluster == g], axis=0).max() for g in range(clouds.num_subclusters)]
     return float(np.median(extents)) if extents else 1.0
+
+
+def extent_diameter(points: np.ndarray) -> float:
+    """Size of one instance's points (N, 3) whatever its shape: the mean of its two largest principal extents
+    (5-95 % range / 0.9, the diameter of a sampled sphere surface); 0 for fewer than 3 points."""
+    if len(points) < 3:
+        return 0.0
+    centred = points - points.mean(axis=0)
+    _, _, axes = np.linalg.svd(centred[:: max(1, len(points) // 5000)], full_matrices=False)
+    lo, hi = np.percentile(centred @ axes[:2].T, [5, 95], axis=0)
+    return float(np.mean(hi - lo) / 0.9)
+
+
+def instance_extents(points: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """:func:`extent_diameter` of every instance that ``labels`` (N,, -1 = none) make of ``points`` (N, 3),
+    those with an extent only."""
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    sizes = np.array([extent_diameter(points[idx]) for idx in np.split(order, bounds) if labels[idx[0]] >= 0])
+    return sizes[sizes > 0]
+
+
+def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) -> float | None:
+    """The diameter to partition again with, or None when the partition agrees with the ``assumed`` one.
+
+    ``extents`` are :func:`instance_extents` of the partition cut with
+    ``assumed``; their median (of instances, not points) is the partition's
+    size. Smaller than ``assumed`` by more than a factor ``1 + size_tolerance``:
+    the instances are whole crops and pairs of them (a size too large lets
+    neighbours merge), so the size of the smaller ones is taken (the
+    ``size_landing`` quantile). Larger by more than a factor ``1 + size_pieces``: the
+    instances are pieces of crops held apart by the span limit (a piece reads
+    about 1.45 times the size assumed whatever the crop's size), and a crop is
+    at least that ratio larger than a piece, so the size is taken that ratio
+    beyond the pieces' (``median^2 / assumed``). Between the two the size
+    stands: right sizes read 0.9 to 1.3, as merged neighbours and severe masks
+    inflate the extents, and taking those would merge more.
+    """
+    if len(extents) == 0:
+        return None
+    ratio = float(np.median(extents)) / assumed
+    if ratio < 1.0 / (1.0 + config.size_tolerance):
+        return float(np.quantile(extents, config.size_landing))
+    if ratio > 1.0 + config.size_pieces:
+        return assumed * ratio**2
+    return None
