@@ -72,7 +72,8 @@ class CountingConfig:
     # cropnerf+: instance size.
     instance_diameter: float | None = None
     """A known crop diameter in the clouds' units (e.g. metres) instead of the estimate from the masks; None
-    (the default) estimates it, so no crop needs it."""
+    (the default) estimates it, so no crop needs it. Either is checked against the partition it cuts
+    (``size_tolerance``, ``size_pieces``)."""
     size_views: int = 64
     """Masked views (evenly spread) whose mask regions are measured for the instance diameter: 64 views give
     hundreds of regions, enough for a steady median even when most are occluded or merged."""
