@@ -113,7 +113,7 @@ def run_case(task: tuple) -> list[Row]:
         )
         rows.append(Row(
             scene=case.name, source="blender-dev" if kind == "blender" else "generated", preset=preset, truth=case.truth, selection=selection, views=n, total=total,
-            count=result.count, diameter_ratio=result.instance_diameter / true_diameter,
+            count=result.count, diameter_ratio=result.diameter_passes[0] / true_diameter,
             largest_gap_deg=coverage(azimuth[views], elevation[views]).largest_gap_deg,
             seconds=time.perf_counter() - start,
         ))
