@@ -42,8 +42,6 @@ def counted(trained_cotton: TrainedRun, tmp_path_factory: pytest.TempPathFactory
     return done, elsewhere / "count"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 8: the CPU crop field does not learn cotton bolls yet (held-out IoU"
-                   " about 0.04); the demo model counted 39 of 20 with centroid F1 0.10")
 def test_the_trained_model_counts_the_true_crops_in_the_transforms_json_frame(counted, trained_cotton) -> None:
     done, out = counted
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]

@@ -15,6 +15,8 @@ import pytest
 import torch
 from PIL import Image
 
+from nerfstudio.engine.callbacks import TrainingCallbackLocation
+
 import cropnerf_ns
 from cropnerf_ns.data.dataset import UNKNOWN
 from cropnerf_ns.data.sampler import RAY_WEIGHT
@@ -232,10 +234,10 @@ def ray_bundle(num_rays: int = 64):
     )
 
 
-def test_the_crop_loss_trains_only_the_crop_head_and_ignores_unmasked_pixels() -> None:
-    torch.manual_seed(0)
-    model = build_model()
-    model.train()
+def _crop_loss_grads(model, shapes_density: bool) -> tuple[float, float, float]:
+    """Gradient magnitudes of the crop loss on (crop head, crop grid, density network) with the switch set."""
+    model.zero_grad()
+    model.field.crop_shapes_density = shapes_density
     outputs = model(ray_bundle())
     probability = outputs["crop_probability"]
     assert probability.shape == (64, 1) and bool(((probability >= 0) & (probability <= 1)).all())
@@ -243,12 +245,30 @@ def test_the_crop_loss_trains_only_the_crop_head_and_ignores_unmasked_pixels() -
     batch = {"image": torch.rand(64, 3), "crop_mask": truth}
     loss = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))["crop_loss"]
     assert loss > 0
-    loss.backward()
-    assert model.field.mlp_crop.parameters().__next__().grad.abs().sum() > 0
-    assert model.field.crop_encoding.parameters().__next__().grad.abs().sum() > 0  # the head's own grid learns
-    assert all(p.grad is None or not p.grad.any() for p in model.field.mlp_base.parameters())
     unknown = {"image": batch["image"], "crop_mask": torch.full_like(truth, UNKNOWN)}
     assert model.get_loss_dict(outputs, unknown, model.get_metrics_dict(outputs, unknown))["crop_loss"] == 0
+    loss.backward()
+    return tuple(
+        float(sum(p.grad.abs().sum() for p in module.parameters() if p.grad is not None))
+        for module in (model.field.mlp_crop, model.field.crop_encoding, model.field.mlp_base)
+    )
+
+
+def test_the_crop_loss_reaches_the_density_only_after_its_warm_up_and_ignores_unmasked_pixels() -> None:
+    torch.manual_seed(0)
+    model = build_model()
+    model.train()
+    head, grid, density = _crop_loss_grads(model, shapes_density=False)
+    assert head > 0 and grid > 0 and density == 0  # during the warm-up only the crop head learns
+    head, grid, density = _crop_loss_grads(model, shapes_density=True)
+    assert head > 0 and grid > 0 and density > 0  # then the masks also carve the density
+    warmup = model.config.crop_density_warmup
+    assert warmup > 0 and model.config.crop_shapes_density
+    switch = model.get_training_callbacks(None)[-1]
+    switch.run_callback_at_location(warmup - 1, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+    assert model.field.crop_shapes_density is False
+    switch.run_callback_at_location(warmup, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+    assert model.field.crop_shapes_density is True
 
 
 def test_the_colour_loss_is_weighted_by_the_samplers_importance_weights() -> None:

@@ -20,12 +20,13 @@ from PIL import Image
 
 from conftest import BIN, ENV, TRAINING_SCENE, TrainedRun, ns, train
 
-MIN_CROP_IOU = 0.02
-"""Measured 0.042 on the 4 held-out views after 1000 iterations (bolls about 1.8% of a view; uniform rays
-gave 0.000). Far below issue 8's bar of 0.7, which the CPU preset does not reach yet
-(benchmarks/results/crop_iou.md): this guards against the crop field learning nothing at all."""
-MIN_PSNR = 20.0
-"""Measured 20.87 dB (benchmarks/crop_iou.py on this scene)."""
+MIN_CROP_IOU = 0.25
+"""Measured 0.325 on the 4 held-out views after 1000 iterations (bolls about 1.8% of a view), with the crop
+loss shaping the density after a 250-iteration warm-up; 0.042 when it was kept off the density. Issue 8's
+bar is 0.7, which the default 60-view scene reaches (0.82 after 500 iterations without the warm-up,
+benchmarks/results/crop_iou.md) but this 40-view scene does not yet."""
+MIN_PSNR = 18.5
+"""Measured 19.08 dB (20.87 dB with the crop loss kept off the density and 2000 iterations)."""
 
 
 def test_the_crop_field_matches_the_true_masks_on_held_out_views(trained_cotton: TrainedRun, tmp_path: Path) -> None:

@@ -25,8 +25,11 @@ the rays are aimed at the plant instead, in three stages:
    the environment cloud (crop included), each with its colour and crop
    probability; statistical outlier removal (open3d) drops floaters.
 
-The crop cloud comes from one of two sources (``crop_source``):
+The crop cloud comes from one of three sources (``crop_source``):
 
+- ``"masks"`` (default): the environment points that most of the masked views
+  seeing them put inside a crop mask (:mod:`.mask_vote`; the crop field's
+  probability where fewer than ``vote_min_views`` masked views see a point);
 - ``"surface"``: the environment points whose crop probability exceeds
   ``crop_threshold``, i.e. crop-probability-filtered surface points;
 - ``"volume"``: density-filtered semantic sampling (FruitNeRF): a jittered
@@ -35,25 +38,21 @@ The crop cloud comes from one of two sources (``crop_source``):
   probability of the field exceeds ``crop_threshold``; these points are also
   added to the environment cloud.
 
-The default is ``"surface"``. Measured on the default cotton scene (CPU
-preset, 2000 iterations), twice, with two versions of the crop field:
+Why ``"masks"``: the votes need the geometry only, so the crop cloud does not
+inherit a crop head that has learnt less than the density. Measured with the
+CPU preset (1000 iterations, crop loss shaping the density after 250):
 
-- crop head on the geometric feature only (60k rays): surface cloud 196
-  crop points, count 4 of 20, centroid F1 0.33; volume cloud (2M grid
-  positions) no point at all, count 0, and three times the export time
-  (345 s against 117 s);
-- crop head with its own hash grid (100k rays): surface cloud 2937 crop
-  points, count 39 of 20, F1 0.10 (the field marks leaves as crop too);
-  volume cloud (1M positions) 240 points, 1% of them within 5 mm of a boll,
-  count 4, F1 0.00.
+- blender-dev ``rgb_cotton_42_moderate`` (23 bolls, held-out crop IoU of the
+  field 0.27): masks 21 of 23, centroid F1 0.86; surface 22 of 23, F1 0.67;
+- default cotton scene (500 iterations, IoU 0.81): both 20 of 20, F1 1.00.
 
-Density-filtered sampling depends on a density bar (here the opacity of one
-grid cell) that no scale-free rule fixed: on the second model the true boll
-surfaces had a median density of 0.1 at their exact positions (the field's
-density peaks just in front of them), so the grid kept mostly other
-surfaces. The surface cloud takes the surface where each ray's own opacity
-puts it, which is also where the counting module's z-buffer and mask votes
-look.
+Volume sampling was measured before the crop loss could shape the density
+(default cotton scene, 2000 iterations): with the head on the geometric
+feature only, no crop point at all (count 0, three times the export time,
+345 s against 117 s); with the head's own grid 240 points, 1% of them within
+5 mm of a boll (count 4 of 20). Its density bar (the opacity of one grid
+cell) has no scale-free value: the field's density peaks just in front of
+the true surfaces, so the grid keeps mostly other surfaces.
 
 All lengths are scale-free (the box from the data, the grid cell from the
 point budget) and every output is in the transforms.json frame of the scene.
@@ -75,6 +74,7 @@ from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.utils.math import intersect_aabb
 
 from cropnerf_ns.export.loading import ExportError, TrainedModel
+from cropnerf_ns.export.mask_vote import mask_votes, voted_crop_probability
 from cropnerf_ns.model.field import CROP_LOGIT
 
 Progress = Callable[[str, int, int], None]
@@ -92,8 +92,9 @@ class ExportConfig(InstantiateConfig):
     """Rays rendered into the plant box, all training views together (the environment cloud's budget)."""
     survey_rays: int = 20_000
     """Rays of the sparse survey that finds the plant."""
-    crop_source: Literal["surface", "volume"] = "surface"
-    """Crop cloud: crop-probability-filtered surface points, or density-filtered semantic sampling of the box."""
+    crop_source: Literal["masks", "surface", "volume"] = "masks"
+    """Crop cloud: surface points voted crop by the masked views that see them, crop-probability-filtered
+    surface points, or density-filtered semantic sampling of the box."""
     crop_threshold: float = 0.5
     """Crop probability a point needs to belong to the crop cloud (per unit of the ray's opacity)."""
     min_opacity: float = 0.5
@@ -108,14 +109,23 @@ class ExportConfig(InstantiateConfig):
     """Neighbours of open3d's statistical outlier removal."""
     outlier_std_ratio: float = 3.0
     """Points farther than this many standard deviations of the mean neighbour distance are dropped."""
+    vote_min_views: int = 2
+    """``crop_source="masks"``: masked views that must see a point for their vote to replace the crop field's
+    probability (one view cannot tell a crop from the leaf in front of it)."""
+    vote_footprint: float = 1.25
+    """Radius of each point's disk in the vote's z-buffers, in point spacings (fills the holes between points)."""
+    vote_depth_tolerance: float = 2.0
+    """A point is seen when no surface is nearer by more than this many point spacings (surface thickness)."""
     chunk: int = 8192
     """Rays (or field positions) evaluated at once."""
     seed: int = 0
     """Seed of the ray draw and the volume jitter."""
 
     def __post_init__(self) -> None:
-        if self.num_rays < 1 or self.survey_rays < 1 or self.volume_points < 1 or self.chunk < 1:
-            raise ValueError("num_rays, survey_rays, volume_points and chunk must be >= 1")
+        if min(self.num_rays, self.survey_rays, self.volume_points, self.chunk, self.vote_min_views) < 1:
+            raise ValueError("num_rays, survey_rays, volume_points, vote_min_views and chunk must be >= 1")
+        if self.vote_footprint <= 0 or self.vote_depth_tolerance < 0:
+            raise ValueError("vote_footprint must be > 0 and vote_depth_tolerance >= 0")
         for name in ("crop_threshold", "min_opacity"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
@@ -189,7 +199,9 @@ class CloudExporter:
         kept = _inliers(env_points, cfg)
         env_points, env_colours, env_crop = env_points[kept], env_colours[kept], env_crop[kept]
 
-        if cfg.crop_source == "surface":
+        if cfg.crop_source == "masks":
+            env_crop = self._voted(trained, env_points, env_crop, report)
+        if cfg.crop_source in ("masks", "surface"):
             is_crop = env_crop > cfg.crop_threshold
             crop_points, crop_colours, crop_prob = env_points[is_crop], env_colours[is_crop], env_crop[is_crop]
         else:
@@ -216,6 +228,18 @@ class CloudExporter:
             box_source=box_source,
             rays_rendered=len(pixels) + len(survey["opacity"]),
         )
+
+
+    def _voted(self, trained: TrainedModel, points: np.ndarray, field_probability: np.ndarray, report: Progress) -> np.ndarray:
+        """Crop probability of surface ``points`` (model frame) by the masked views' votes (:mod:`.mask_vote`)."""
+        views = trained.scene.masked_views
+        stage = "Voting with the masks"
+        report(stage, 0, len(views))
+        crop, seen = mask_votes(
+            trained.frame.to_data(points), [v.camera for v in views], [v.load_mask for v in views],
+            self.config.vote_footprint, self.config.vote_depth_tolerance, lambda done, total: report(stage, done, total),
+        )
+        return voted_crop_probability(crop, seen, field_probability, self.config.vote_min_views)
 
 
 def _grid_stride(cameras, budget: int) -> int:

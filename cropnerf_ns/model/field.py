@@ -1,14 +1,18 @@
 """Nerfacto's field plus the crop head ``F_s : x -> logit`` (method.md section 1).
 
 The head reads the density network's geometric feature with its gradient
-detached, so the semantic loss cannot bend the geometry (FruitNeRF's design:
-two hidden layers of 64 units, one output logit per sample), and, beside it, a
-small hash-grid encoding of the position of its own. Both are functions of the
-position only, never of the view direction. With crop-aware ray sampling
-on the default cotton scene, the own grid raised the CPU preset's held-out
-crop IoU after 500 iterations from 0.050 (geometric feature alone) to 0.086
-(``benchmarks/results/crop_iou.md``); both are far from a usable crop field,
-which the CPU preset's coarse geometry around the bolls still limits.
+detached (FruitNeRF's design: two hidden layers of 64 units, one output logit
+per sample) and, beside it, a small hash-grid encoding of the position of its
+own. Both are functions of the position only, never of the view direction.
+
+The rendered crop probability uses the same weights as the colour and, unlike
+FruitNeRF, lets the crop loss reach the density through them
+(``crop_shapes_density``): a crop pixel's ray must then end on crop and a
+background pixel's ray must not, so the masks of many views carve the crops
+the way silhouettes carve a visual hull. Bolls cover 1-2 % of a view, and
+from colour alone the CPU preset never formed them (held-out crop IoU 0.06
+after 500 iterations on the default cotton scene, 0.81 with the weights
+attached; ``benchmarks/results/crop_iou.md``).
 """
 
 from __future__ import annotations
@@ -33,8 +37,8 @@ class CropField(NerfactoField):
 
     Nerfacto's model renders only colour from the field outputs, so each
     :meth:`forward` also renders the crop probability of its rays,
-    ``sum_i w_i * sigmoid(logit_i)`` with the sample weights ``w_i`` detached
-    (the weights nerfacto renders colour with), and keeps it for the model to
+    ``sum_i w_i * sigmoid(logit_i)`` with the sample weights ``w_i`` nerfacto
+    renders colour with (detached unless ``crop_shapes_density``), and keeps it for the model to
     take with :meth:`take_crop_probability`. Rendering the probability, not
     the logit, keeps the result in [0, 1] and counts the transmittance left at
     the end of a ray as "not crop". (nerfstudio runs one forward pass at a time:
@@ -46,6 +50,7 @@ class CropField(NerfactoField):
         crop_num_levels: levels of the crop head's own hash grid (0: geometric feature only).
         crop_max_res: finest resolution of that grid, in cells across the (contracted) scene.
         crop_log2_hashmap_size: log2 of that grid's table size per level.
+        crop_shapes_density: let the crop loss reach the density through the rendering weights.
         implementation: ``"tcnn"`` or ``"torch"``, as for the rest of the field.
         kwargs: everything else goes to :class:`NerfactoField` unchanged.
     """
@@ -58,6 +63,7 @@ class CropField(NerfactoField):
         crop_num_levels: int = 8,
         crop_max_res: int = 1024,
         crop_log2_hashmap_size: int = 17,
+        crop_shapes_density: bool = True,
         implementation: Literal["tcnn", "torch"] = "tcnn",
         **kwargs,
     ) -> None:
@@ -83,12 +89,14 @@ class CropField(NerfactoField):
             out_activation=None,
             implementation=implementation,
         )
+        self.crop_shapes_density = crop_shapes_density
         self._crop_probability: Optional[Tensor] = None
 
     def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
         outputs = super().forward(ray_samples, compute_normals=compute_normals)
-        with torch.no_grad():
-            weights = ray_samples.get_weights(outputs[FieldHeadNames.DENSITY])
+        weights = ray_samples.get_weights(outputs[FieldHeadNames.DENSITY])
+        if not self.crop_shapes_density:
+            weights = weights.detach()
         self._crop_probability = torch.sum(weights * torch.sigmoid(outputs[CROP_LOGIT]), dim=-2)
         return outputs
 
