@@ -16,10 +16,12 @@ from cropnerf_ns.synthetic import SceneConfig, generate_scene
 SMALL_SCENE = SceneConfig(num_views=30, width=320, height=240, seed=0)
 """The default cotton plant (about 20 bolls) seen by 30 cameras along the real capture path."""
 
-TRAINING_SCENE = SceneConfig(num_views=40, width=320, height=240, seed=0)
-"""The default cotton plant (20 bolls, about 1.8% of a view) seen by 40 cameras; nerfstudio's split holds out 4."""
+TRAINING_SCENE = SceneConfig()
+"""``cropnerf-synth``'s default scene, the demo's: a cotton plant (20 bolls, about 1.8% of a view) seen by 60
+cameras at 320x240, as issue 8's bar scene; nerfstudio's split holds out 6. (With 40 of these cameras the
+trained model counted 17 of 20, centroid F1 0.92: see issue 8.)"""
 TRAINING_ITERATIONS = 1000
-"""Half the CPU preset's schedule, to keep the suite's one training within a few minutes on 2 cores."""
+"""The CPU preset's whole schedule (``CPU_ITERATIONS`` in method_configs/cropnerf.py; a few minutes on 2 cores)."""
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 """One thread per process: the trainer and nerfstudio's data process then share 2 cores without thrashing."""

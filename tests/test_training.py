@@ -20,13 +20,12 @@ from PIL import Image
 
 from conftest import BIN, ENV, TRAINING_SCENE, TrainedRun, ns, train
 
-MIN_CROP_IOU = 0.25
-"""Measured 0.325 on the 4 held-out views after 1000 iterations (bolls about 1.8% of a view), with the crop
-loss shaping the density after a 250-iteration warm-up; 0.042 when it was kept off the density. Issue 8's
-bar is 0.7, which the default 60-view scene reaches (0.82 after 500 iterations without the warm-up,
-benchmarks/results/crop_iou.md) but this 40-view scene does not yet."""
-MIN_PSNR = 18.5
-"""Measured 19.08 dB (20.87 dB with the crop loss kept off the density and 2000 iterations)."""
+MIN_CROP_IOU = 0.7
+"""Issue 8's bar. Measured 0.741 on the 6 held-out views (``ns-eval`` of the demo's model, the same scene and
+seed; bolls about 1.8% of a view). It was 0.042 with the crop loss kept off the density (40 views), and 0.325
+with 40 of the 60 views (benchmarks/results/crop_iou.md)."""
+MIN_PSNR = 19.0
+"""Measured 19.91 dB (20.87 dB on 40 views with the crop loss kept off the density and 2000 iterations)."""
 
 
 def test_the_crop_field_matches_the_true_masks_on_held_out_views(trained_cotton: TrainedRun, tmp_path: Path) -> None:
