@@ -8,6 +8,7 @@ subprocess has a timeout, so nothing hangs.
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import socket
@@ -24,6 +25,8 @@ MIN_CROP_IOU = 0.7
 """Issue 8's bar. Measured 0.741 on the 6 held-out views (``ns-eval`` of the demo's model, the same scene and
 seed; bolls about 1.8% of a view). It was 0.042 with the crop loss kept off the density (40 views), and 0.325
 with 40 of the 60 views (benchmarks/results/crop_iou.md)."""
+HELD_OUT_VIEWS = TRAINING_SCENE.num_views - math.ceil(0.9 * TRAINING_SCENE.num_views)
+"""Views of nerfstudio's test split (its default ``train_split_fraction`` 0.9 keeps ceil(0.9 n) for training)."""
 MIN_PSNR = 19.0
 """Measured 19.91 dB (20.87 dB on 40 views with the crop loss kept off the density and 2000 iterations)."""
 
@@ -52,7 +55,7 @@ def test_ns_render_renders_the_crop_map_of_downscaled_views(trained_cotton: Trai
         cwd=trained_cotton.workdir, timeout=600,
     )  # fmt: skip
     crop_maps = sorted((tmp_path / "renders" / "test" / "crop_colormap").glob("*.png"))
-    assert len(crop_maps) == 4
+    assert len(crop_maps) == HELD_OUT_VIEWS
     image = np.asarray(Image.open(crop_maps[0]))
     assert image.shape == (TRAINING_SCENE.height // 4, TRAINING_SCENE.width // 4, 3)
     assert image.reshape(-1, 3).std(axis=0).max() > 10  # crops and background differ
