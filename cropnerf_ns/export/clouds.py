@@ -229,7 +229,6 @@ class CloudExporter:
             rays_rendered=len(pixels) + len(survey["opacity"]),
         )
 
-
     def _voted(self, trained: TrainedModel, points: np.ndarray, field_probability: np.ndarray, report: Progress) -> np.ndarray:
         """Crop probability of surface ``points`` (model frame) by the masked views' votes (:mod:`.mask_vote`)."""
         views = trained.scene.masked_views
