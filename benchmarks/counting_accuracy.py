@@ -274,7 +274,7 @@ def main() -> None:
     parser.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "cropnerf_ns" / "scenes")
     parser.add_argument("--splits", nargs="+", default=["dev", "blender-dev"], choices=("dev", "blender-dev", "test"))
     parser.add_argument("--variants", nargs="+", default=["cropnerf+", "full", "baseline"], choices=VARIANTS)
-    parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    parser.add_argument("--presets", nargs="+", choices=PRESETS, help="mask presets (default: all; sweeps: moderate)")
     parser.add_argument("--degradations", nargs="+", default=["none"], choices=("none", "nerf"))
     parser.add_argument("--scenes", nargs="*", help="only these scene or case names")
     sweep = parser.add_mutually_exclusive_group()
@@ -289,11 +289,11 @@ def main() -> None:
     if args.sensitivity or args.size_scale:
         configs = sweep_configs("size" if args.size_scale else "sensitivity")
         names = args.scenes or list(SENSITIVITY_CASES)
-        presets, degradations = ("moderate",), ["none"]
+        presets, degradations = tuple(args.presets or ("moderate",)), ["none"]
     else:
         configs = [(v, CountingConfig(variant=v), None) for v in args.variants]
         names = args.scenes
-        presets, degradations = tuple(args.presets), args.degradations
+        presets, degradations = tuple(args.presets or PRESETS), args.degradations
     configs = [(n, replace(c, **overrides), f) for n, c, f in configs]
     specs = [s for s in DEV_SPECS + TEST_SPECS if (s.split in args.splits or args.scenes) and (not names or s.name in names)]
     blender = [n for n, p in blender_cases() if ("blender-dev" in args.splits or args.scenes)

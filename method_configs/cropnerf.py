@@ -81,16 +81,11 @@ def _trainer(
     )
 
 
-GPU_CROP_DENSITY_WARMUP = 5000
-"""Iterations of the GPU presets before the crop loss may shape the density: about when the proposal networks
-have settled (nerfacto's anneal). Not measured on a GPU yet; the CPU preset uses a quarter of its schedule."""
-
 cropnerf = _trainer(
     "cropnerf",
     CropNerfModelConfig(
         eval_num_rays_per_chunk=1 << 15,
         average_init_density=0.01,
-        crop_density_warmup=GPU_CROP_DENSITY_WARMUP,
         camera_optimizer=CameraOptimizerConfig(mode="SO3xR3"),
     ),
     iterations=30000,
@@ -110,7 +105,6 @@ cropnerf_big = _trainer(
         num_nerf_samples_per_ray=128,
         num_proposal_samples_per_ray=(512, 256),
         proposal_weights_anneal_max_num_iters=5000,
-        crop_density_warmup=GPU_CROP_DENSITY_WARMUP,
         camera_optimizer=CameraOptimizerConfig(mode="SO3xR3"),
     ),
     iterations=100000,
@@ -136,7 +130,6 @@ cropnerf_cpu = _trainer(
             {"hidden_dim": 16, "log2_hashmap_size": 15, "num_levels": 5, "max_res": 256, "use_linear": False},
         ],
         proposal_warmup=CPU_ITERATIONS // 4,
-        crop_density_warmup=CPU_ITERATIONS // 4,
         proposal_weights_anneal_max_num_iters=CPU_ITERATIONS // 4,
         camera_optimizer=CameraOptimizerConfig(mode="off"),
     ),

@@ -234,14 +234,16 @@ def ray_bundle(num_rays: int = 64):
     )
 
 
-def _crop_loss_grads(model, shapes_density: bool) -> tuple[float, float, float]:
+def _crop_loss_grads(model, shapes_density: str, truth=None, density_gradient: float = 1.0) -> tuple[float, float, float]:
     """Gradient magnitudes of the crop loss on (crop head, crop grid, density network) with the switch set."""
     model.zero_grad()
     model.field.crop_shapes_density = shapes_density
+    model.field.crop_density_gradient = density_gradient
+    torch.manual_seed(0)  # the same stratified samples on every call
     outputs = model(ray_bundle())
     probability = outputs["crop_probability"]
     assert probability.shape == (64, 1) and bool(((probability >= 0) & (probability <= 1)).all())
-    truth = (torch.arange(64) % 2).to(torch.uint8)[:, None]
+    truth = (torch.arange(64) % 2).to(torch.uint8)[:, None] if truth is None else truth
     batch = {"image": torch.rand(64, 3), "crop_mask": truth}
     loss = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))["crop_loss"]
     assert loss > 0
@@ -258,17 +260,30 @@ def test_the_crop_loss_reaches_the_density_only_after_its_warm_up_and_ignores_un
     torch.manual_seed(0)
     model = build_model()
     model.train()
-    head, grid, density = _crop_loss_grads(model, shapes_density=False)
+    head, grid, density = _crop_loss_grads(model, "off")
     assert head > 0 and grid > 0 and density == 0  # during the warm-up only the crop head learns
-    head, grid, density = _crop_loss_grads(model, shapes_density=True)
+    head, grid, density = _crop_loss_grads(model, "crop")
     assert head > 0 and grid > 0 and density > 0  # then the masks also carve the density
-    warmup = model.config.crop_density_warmup
-    assert warmup > 0 and model.config.crop_shapes_density
+    assert model.config.crop_shapes_density == "crop"
+    model.config.crop_density_warmup = 100  # the presets need none; a warm-up is an option
     switch = model.get_training_callbacks(None)[-1]
-    switch.run_callback_at_location(warmup - 1, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
-    assert model.field.crop_shapes_density is False
-    switch.run_callback_at_location(warmup, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
-    assert model.field.crop_shapes_density is True
+    switch.run_callback_at_location(99, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+    assert model.field.crop_shapes_density == "off"
+    switch.run_callback_at_location(100, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+    assert model.field.crop_shapes_density == "crop"
+
+
+def test_only_crop_pixels_shape_the_density_and_by_the_configured_share() -> None:
+    torch.manual_seed(0)
+    model = build_model()
+    model.train()
+    background = torch.zeros(64, 1, dtype=torch.uint8)
+    assert _crop_loss_grads(model, "crop", truth=background)[2] == 0  # background rays cannot add fog in front
+    assert _crop_loss_grads(model, "all", truth=background)[2] > 0
+    head, _, density = _crop_loss_grads(model, "crop")
+    small_head, _, small_density = _crop_loss_grads(model, "crop", density_gradient=0.02)
+    assert small_head == pytest.approx(head, rel=1e-4)  # the crop head learns as fast
+    assert small_density == pytest.approx(0.02 * density, rel=1e-3)
 
 
 def test_the_colour_loss_is_weighted_by_the_samplers_importance_weights() -> None:

@@ -22,13 +22,14 @@ from PIL import Image
 from conftest import BIN, ENV, TRAINING_SCENE, TrainedRun, ns, train
 
 MIN_CROP_IOU = 0.7
-"""Issue 8's bar. Measured 0.741 on the 6 held-out views (``ns-eval`` of the demo's model, the same scene and
-seed; bolls about 1.8% of a view). It was 0.042 with the crop loss kept off the density (40 views), and 0.325
-with 40 of the 60 views (benchmarks/results/crop_iou.md)."""
+"""Issue 8's bar. Measured 0.775 on the 6 held-out views (``benchmarks/crop_iou.py``, the same scene; bolls about
+1.8% of a view); 0.741 when every pixel's crop loss reached the density at full strength, 0.042 with the crop
+loss kept off the density (40 views; benchmarks/results/crop_iou.md)."""
 HELD_OUT_VIEWS = TRAINING_SCENE.num_views - math.ceil(0.9 * TRAINING_SCENE.num_views)
 """Views of nerfstudio's test split (its default ``train_split_fraction`` 0.9 keeps ceil(0.9 n) for training)."""
-MIN_PSNR = 19.0
-"""Measured 19.91 dB (20.87 dB on 40 views with the crop loss kept off the density and 2000 iterations)."""
+MIN_PSNR = 20.5
+"""Measured 21.31 dB (19.91 dB with every pixel's crop loss on the density at full strength, 20.67 dB with
+the crop loss off the density and uniform rays)."""
 
 
 def test_the_crop_field_matches_the_true_masks_on_held_out_views(trained_cotton: TrainedRun, tmp_path: Path) -> None:

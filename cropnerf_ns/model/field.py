@@ -6,18 +6,20 @@ per sample) and, beside it, a small hash-grid encoding of the position of its
 own. Both are functions of the position only, never of the view direction.
 
 The rendered crop probability uses the same weights as the colour and, unlike
-FruitNeRF, lets the crop loss reach the density through them
-(``crop_shapes_density``): a crop pixel's ray must then end on crop and a
-background pixel's ray must not, so the masks of many views carve the crops
-the way silhouettes carve a visual hull. Bolls cover 1-2 % of a view, and
-from colour alone the CPU preset never formed them (held-out crop IoU 0.06
-after 500 iterations on the default cotton scene, 0.81 with the weights
-attached; ``benchmarks/results/crop_iou.md``).
+FruitNeRF, lets the crop loss of the crop pixels reach the density through
+them (``crop_shapes_density``): a crop pixel's ray must then end on crop, so
+the masks of many views carve the crops and clear what stands in front of
+them. Background pixels train only the head: with their loss on the density
+too, a background ray could also be satisfied by fog in front of a crop. The
+density gradient is scaled down (``crop_density_gradient``) so that the
+colour loss still leads. Bolls cover 1-2 % of a view, and from colour alone
+the CPU preset never formed them (held-out crop IoU 0.10 on blender-dev
+``rgb_cotton_42_moderate``, 0.41 shaped; ``benchmarks/results/crop_iou.md``).
 """
 
 from __future__ import annotations
 
-from typing import Dict, Literal, Optional
+from typing import Dict, Literal, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -31,6 +33,9 @@ from nerfstudio.fields.nerfacto_field import NerfactoField
 CROP_LOGIT = FieldHeadNames.SEMANTICS
 """Field output holding the per-sample crop logit, shape (..., num_samples, 1)."""
 
+DensityShaping = Literal["off", "crop", "all"]
+"""Which pixels' crop loss reaches the density: none, the crop pixels only, or all of them."""
+
 
 class CropField(NerfactoField):
     """:class:`NerfactoField` that also predicts a crop logit per sample.
@@ -38,8 +43,10 @@ class CropField(NerfactoField):
     Nerfacto's model renders only colour from the field outputs, so each
     :meth:`forward` also renders the crop probability of its rays,
     ``sum_i w_i * sigmoid(logit_i)`` with the sample weights ``w_i`` nerfacto
-    renders colour with (detached unless ``crop_shapes_density``), and keeps it for the model to
-    take with :meth:`take_crop_probability`. Rendering the probability, not
+    renders colour with, twice: with the weights detached and, unless
+    ``crop_shapes_density`` is ``"off"``, attached (their gradient scaled by
+    ``crop_density_gradient``); it keeps both for the model
+    to take with :meth:`take_crop_probability`. Rendering the probability, not
     the logit, keeps the result in [0, 1] and counts the transmittance left at
     the end of a ray as "not crop". (nerfstudio runs one forward pass at a time:
     its viewer and trainer share a lock.)
@@ -50,7 +57,8 @@ class CropField(NerfactoField):
         crop_num_levels: levels of the crop head's own hash grid (0: geometric feature only).
         crop_max_res: finest resolution of that grid, in cells across the (contracted) scene.
         crop_log2_hashmap_size: log2 of that grid's table size per level.
-        crop_shapes_density: let the crop loss reach the density through the rendering weights.
+        crop_shapes_density: whose crop loss reaches the density through the rendering weights.
+        crop_density_gradient: scale of that gradient (the crop head's own gradient is not scaled).
         implementation: ``"tcnn"`` or ``"torch"``, as for the rest of the field.
         kwargs: everything else goes to :class:`NerfactoField` unchanged.
     """
@@ -63,7 +71,8 @@ class CropField(NerfactoField):
         crop_num_levels: int = 8,
         crop_max_res: int = 1024,
         crop_log2_hashmap_size: int = 17,
-        crop_shapes_density: bool = True,
+        crop_shapes_density: DensityShaping = "crop",
+        crop_density_gradient: float = 1.0,
         implementation: Literal["tcnn", "torch"] = "tcnn",
         **kwargs,
     ) -> None:
@@ -90,18 +99,24 @@ class CropField(NerfactoField):
             implementation=implementation,
         )
         self.crop_shapes_density = crop_shapes_density
-        self._crop_probability: Optional[Tensor] = None
+        self.crop_density_gradient = crop_density_gradient
+        self._crop_probability: Optional[Tuple[Tensor, Tensor]] = None
 
     def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
         outputs = super().forward(ray_samples, compute_normals=compute_normals)
         weights = ray_samples.get_weights(outputs[FieldHeadNames.DENSITY])
-        if not self.crop_shapes_density:
-            weights = weights.detach()
-        self._crop_probability = torch.sum(weights * torch.sigmoid(outputs[CROP_LOGIT]), dim=-2)
+        crop = torch.sigmoid(outputs[CROP_LOGIT])
+        detached = torch.sum(weights.detach() * crop, dim=-2)
+        shaping = detached
+        if self.crop_shapes_density != "off" and torch.is_grad_enabled():
+            scaled = weights.detach() + self.crop_density_gradient * (weights - weights.detach())
+            shaping = torch.sum(scaled * crop, dim=-2)
+        self._crop_probability = (detached, shaping)
         return outputs
 
-    def take_crop_probability(self) -> Tensor:
-        """The per-ray crop probability, shape (num_rays, 1), of the last :meth:`forward` (once)."""
+    def take_crop_probability(self) -> Tuple[Tensor, Tensor]:
+        """The per-ray crop probability of the last :meth:`forward` (once), shape (num_rays, 1), rendered with
+        the weights detached and with them attached (the same values; the second is the first when "off")."""
         if self._crop_probability is None:
             raise RuntimeError("CropField.take_crop_probability() needs a forward pass first")
         probability, self._crop_probability = self._crop_probability, None

@@ -33,9 +33,11 @@ from nerfstudio.utils.rich_utils import CONSOLE
 
 from cropnerf_ns.data.dataset import UNKNOWN
 from cropnerf_ns.data.sampler import RAY_WEIGHT
-from cropnerf_ns.model.field import CropField
+from cropnerf_ns.model.field import CropField, DensityShaping
 
 _EPS = 1e-6
+_SHAPING = "crop_probability_shaping"
+"""Training output: the crop probability rendered with the weights attached (see ``crop_shapes_density``)."""
 
 
 @dataclass
@@ -55,12 +57,19 @@ class CropNerfModelConfig(NerfactoModelConfig):
     """Finest resolution of the crop head's grid, in cells across the contracted scene."""
     crop_log2_hashmap_size: int = 17
     """log2 of the crop head's hash table size per level."""
-    crop_shapes_density: bool = True
-    """Let the crop loss reach the density through the rendering weights, so the masks carve the crops' shape
-    (with detached weights the CPU preset never formed the bolls: held-out crop IoU 0.06 against 0.81 at 500
-    iterations on the default cotton scene)."""
+    crop_shapes_density: DensityShaping = "crop"
+    """Whose crop loss reaches the density through the rendering weights: "crop" pixels only (their rays must
+    end on crop, so the masks of many views carve the crops and clear what stands in front of them), "all"
+    pixels (background rays too, which also lets them hide a crop behind fog), or "off" (FruitNeRF: colour
+    alone shapes the density; the CPU preset then never formed the bolls, held-out crop IoU 0.10 on
+    blender-dev ``rgb_cotton_42_moderate``). Measured in ``benchmarks/results/crop_iou.md``."""
+    crop_density_gradient: float = 0.02
+    """Scale of the crop loss's gradient into the density, relative to its gradient into the crop head. At 1
+    the crop loss outweighs the colour loss and costs 1-2.5 dB of PSNR; at 0.02 it still forms the crops
+    (held-out IoU 0.41 against 0.10 off) for 0.1 dB."""
     crop_density_warmup: int = 0
-    """Iterations the colour loss shapes the density alone before ``crop_shapes_density`` starts."""
+    """Iterations the colour loss shapes the density alone before ``crop_shapes_density`` starts (none is
+    needed at the default gradient: 0.41 with 0 or 250 on ``rgb_cotton_42_moderate``)."""
     importance_weighted_rgb: bool = True
     """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays)."""
     implementation: Literal["auto", "tcnn", "torch"] = "auto"
@@ -136,6 +145,7 @@ class CropNerfModel(NerfactoModel):
             crop_max_res=self.config.crop_max_res,
             crop_log2_hashmap_size=self.config.crop_log2_hashmap_size,
             crop_shapes_density=self.config.crop_shapes_density,
+            crop_density_gradient=self.config.crop_density_gradient,
         )
         with _replaced(nerfacto, "NerfactoField", crop_field), lpips_from_disk_only() as self.has_lpips:
             super().populate_modules()
@@ -149,7 +159,8 @@ class CropNerfModel(NerfactoModel):
 
         def shape_density(step: int) -> None:
             assert isinstance(self.field, CropField)
-            self.field.crop_shapes_density = self.config.crop_shapes_density and step >= self.config.crop_density_warmup
+            started = step >= self.config.crop_density_warmup
+            self.field.crop_shapes_density = self.config.crop_shapes_density if started else "off"
 
         return [
             *super().get_training_callbacks(training_callback_attributes),
@@ -160,8 +171,10 @@ class CropNerfModel(NerfactoModel):
     def get_outputs(self, ray_bundle) -> Dict[str, Any]:
         outputs = super().get_outputs(ray_bundle)
         assert isinstance(self.field, CropField)
-        outputs["crop_probability"] = self.field.take_crop_probability()
-        if not self.training:
+        outputs["crop_probability"], shaping = self.field.take_crop_probability()
+        if self.training:
+            outputs[_SHAPING] = shaping
+        else:
             outputs["crop_colormap"] = colormaps.apply_colormap(outputs["crop_probability"])
         return outputs
 
@@ -173,10 +186,21 @@ class CropNerfModel(NerfactoModel):
             target = batch["crop_mask"].to(self.device)
             known = (target != UNKNOWN).float()
             truth = (target == 1).float()
-            p = outputs["crop_probability"].float().clamp(0.0, 1.0)
+            p = self._probability_for_loss(outputs, truth).float().clamp(0.0, 1.0)
             bce = -(truth * torch.log(p + _EPS) + (1.0 - truth) * torch.log(1.0 - p + _EPS))
             loss_dict["crop_loss"] = self.config.crop_loss_mult * (bce * known).sum() / known.sum().clamp_min(1.0)
         return loss_dict
+
+    def _probability_for_loss(self, outputs: Dict[str, Tensor], truth: Tensor) -> Tensor:
+        """The rendered crop probability, with the weights attached on the pixels that ``crop_shapes_density``
+        lets shape the density (the field's current setting, "off" during the warm-up)."""
+        assert isinstance(self.field, CropField)
+        mode = self.field.crop_shapes_density
+        if _SHAPING not in outputs or mode == "off":
+            return outputs["crop_probability"]
+        if mode == "all":
+            return outputs[_SHAPING]
+        return torch.where(truth > 0, outputs[_SHAPING], outputs["crop_probability"])
 
     def _weighted_rgb_loss(self, outputs: Dict[str, Tensor], batch: Dict[str, Tensor]) -> Tensor:
         """Nerfacto's colour loss (mean squared error) with each ray weighted by the sampler's importance weight,
