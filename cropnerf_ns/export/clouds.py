@@ -40,10 +40,13 @@ The crop cloud comes from one of three sources (``crop_source``):
 
 Why ``"masks"``: the votes need the geometry only, so the crop cloud does not
 inherit a crop head that has learnt less than the density. Measured with the
-CPU preset (1000 iterations, crop loss shaping the density after 250):
+CPU preset (1000 iterations; ``benchmarks/results/nerf_accuracy.md`` for the masks):
 
 - blender-dev ``rgb_cotton_42_moderate`` (23 bolls, held-out crop IoU of the
-  field 0.27): masks 21 of 23, centroid F1 0.86; surface 22 of 23, F1 0.67;
+  field 0.41): masks 21 of 23, centroid F1 0.95; surface 21 of 23, F1 0.91
+  (with the earlier preset, field IoU 0.27: masks F1 0.86, surface F1 0.67);
+- ``nerf_accuracy.py``'s apple plant (12 apples): masks 15, F1 0.89; surface
+  14, F1 0.92;
 - default cotton scene (500 iterations, IoU 0.81): both 20 of 20, F1 1.00.
 
 Volume sampling was measured before the crop loss could shape the density
