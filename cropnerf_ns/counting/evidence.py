@@ -24,7 +24,7 @@ from scipy import ndimage
 
 from cropnerf_ns.counting.config import CountingConfig
 from cropnerf_ns.counting.partition import voxel_index
-from cropnerf_ns.counting.raster import MAX_FOOTPRINT_CELLS, Grid, depth_buffer, own_cells, project, splat
+from cropnerf_ns.counting.raster import MAX_FOOTPRINT_CELLS, Grid, depth_buffer, in_image, own_cells, project, splat
 from cropnerf_ns.data.cameras import Camera
 
 
@@ -79,8 +79,7 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
     behind it without inflating any silhouette.
     """
     uv, depth = project(camera, clouds.crop)
-    inside = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
-    idx = np.flatnonzero(inside)
+    idx = np.flatnonzero(in_image(camera, uv, depth))
     if len(idx) == 0:
         return None
     uv, depth = uv[idx], depth[idx]
@@ -177,8 +176,7 @@ def _environment_depth(
     keep[test] = _square_hits(near_crop, uvb[test] / grid.cell, pixel_radius[test] / grid.cell)
     idx = blocks.points_of(np.flatnonzero(keep | straddle))
     uv, depth = project(camera, clouds.env[idx])
-    inside = (depth > 0) & (depth < max_depth)
-    inside &= (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    inside = in_image(camera, uv, depth) & (depth < max_depth)
     uv, depth, idx = uv[inside], depth[inside], idx[inside]
     cells = own_cells(grid, uv)
     hit = near_crop.ravel()[cells]

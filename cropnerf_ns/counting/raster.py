@@ -68,6 +68,12 @@ def project(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return uv, depth
 
 
+def in_image(camera: Camera, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Which projected points (``uv`` (N, 2) pixels, ``depth`` (N,) from :func:`project`) lie in front of the
+    camera and inside its image (N,)."""
+    return (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+
+
 def own_cells(grid: Grid, uv: np.ndarray) -> np.ndarray:
     """Flat index of the cell each point falls in (``uv`` in full-resolution pixels, inside the image)."""
     col = np.minimum((uv[:, 0] / grid.cell).astype(np.int64), grid.width - 1)

@@ -23,7 +23,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from cropnerf_ns.counting.partition import local_spacing, point_spacing
-from cropnerf_ns.counting.raster import Grid, depth_buffer, own_cells, project, splat
+from cropnerf_ns.counting.raster import Grid, depth_buffer, in_image, own_cells, project, splat
 from cropnerf_ns.data.cameras import Camera
 
 
@@ -50,9 +50,7 @@ def mask_votes(
     tol = depth_tolerance * spacing
     for index, (camera, load) in enumerate(zip(cameras, masks)):
         uv, depth = project(camera, points)
-        idx = np.flatnonzero(
-            (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
-        )
+        idx = np.flatnonzero(in_image(camera, uv, depth))
         if len(idx):
             grid = Grid.for_camera(camera, 1.0)
             focal = 0.5 * (camera.fx + camera.fy)

@@ -18,6 +18,7 @@ from typing import Optional
 
 import numpy as np
 
+from cropnerf_ns.counting.raster import in_image
 from cropnerf_ns.data.scene import Scene
 
 MIN_SEEN = 0.5
@@ -42,7 +43,7 @@ def frame_shares(scene: Scene, points: np.ndarray, seed: int = 0) -> tuple[float
         cam = view.camera
         uv, depth = cam.project(sample)
         with np.errstate(invalid="ignore"):
-            inside = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+            inside = in_image(cam, uv, depth)
         seen |= inside
         if not inside.any():
             continue
