@@ -193,12 +193,9 @@ class CropNerfModel(NerfactoModel):
 
     def _probability_for_loss(self, outputs: Dict[str, Tensor], truth: Tensor) -> Tensor:
         """The rendered crop probability, with the weights attached on the pixels that ``crop_shapes_density``
-        lets shape the density (the field's current setting, "off" during the warm-up)."""
+        lets shape the density (the field renders both the same, detached, while it is "off")."""
         assert isinstance(self.field, CropField)
-        mode = self.field.crop_shapes_density
-        if _SHAPING not in outputs or mode == "off":
-            return outputs["crop_probability"]
-        if mode == "all":
+        if self.field.crop_shapes_density == "all":
             return outputs[_SHAPING]
         return torch.where(truth > 0, outputs[_SHAPING], outputs["crop_probability"])
 
