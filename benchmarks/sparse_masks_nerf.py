@@ -1,0 +1,125 @@
+"""Counting error against the number of masked views on the full path: train, ``--load-config``, count.
+
+    python benchmarks/sparse_masks_nerf.py --work /tmp/sparse-nerf                 # N = 5, 10, 20, 40 and all
+    python benchmarks/sparse_masks_nerf.py --work /tmp/sparse-nerf --views 5 20    # a part (runs are reused)
+
+The scenes are those of ``sparse_masks.py`` (:data:`sparse_masks.SPECS`: the generator filmed along the
+real capture path, 147 views at 320x240), generated with the generator's own mask noise. For each N, a copy
+of the scene keeps the instance masks of the N views ``cropnerf-pick-views`` picks and drops the others
+(images and ground truth are linked, not copied); that copy is a user's scene with N labelled views. Each
+copy is then run as in ``nerf_accuracy.py``: ``ns-train cropnerf-cpu`` on all 147 images with masks on N,
+``ns-cropcount --load-config`` (the model's clouds, the N masks), and points mode on the reference clouds
+with the same N masks. Writes ``sparse_masks_nerf.md`` and ``.json`` into ``--results``, merging rows of
+earlier runs of other N or scenes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from nerf_accuracy import evaluate
+from sparse_masks import SPECS
+
+from cropnerf_ns.cli.pick_views import pick_views
+from cropnerf_ns.data import load_scene
+from cropnerf_ns.data.scene import MASKS_DIR
+from cropnerf_ns.synthetic import generate_scene
+
+VIEW_COUNTS = (5, 10, 20, 40)
+
+
+def masked_copy(scene: Path, n: int | None, folder: Path) -> Path:
+    """``folder``: ``scene`` with the masks of the N picked views only (all masks when ``n`` is None)."""
+    if (folder / "transforms.json").is_file():
+        return folder
+    loaded = load_scene(scene)
+    keep = range(len(loaded.views)) if n is None else pick_views(loaded, n)
+    staging = folder.parent / f".{folder.name}.partial"
+    shutil.rmtree(staging, ignore_errors=True)
+    (staging / MASKS_DIR).mkdir(parents=True)
+    for entry in scene.iterdir():
+        if entry.name not in (MASKS_DIR, "transforms.json"):
+            (staging / entry.name).symlink_to(entry.absolute())
+    shutil.copy2(scene / "transforms.json", staging / "transforms.json")
+    for index in keep:
+        mask = loaded.views[index].mask_path
+        shutil.copy2(mask, staging / MASKS_DIR / mask.name)
+    staging.rename(folder)
+    return folder
+
+
+def write_results(rows: list[dict], results: Path) -> None:
+    """Markdown table (count and F1 per N, per path) and the rows as JSON (each row names its command)."""
+    results.mkdir(parents=True, exist_ok=True)
+    columns = [str(n) for n in sorted({r["views"] for r in rows if r["views"] != "all"})] + ["all"]
+    commands = "; ".join(f"`{c}`" for c in dict.fromkeys(r["command"] for r in rows))
+    lines = ["# Counting against the number of masked views, full path (CPU preset) beside points mode", "",
+             f"Commands (rows merged; finished runs are reused): {commands}", "",
+             "Count (centroid F1) with masks on N views picked by cropnerf-pick-views, of 147 along the real "
+             "capture path:", "",
+             "| scene | path | true | " + " | ".join(f"N = {c}" for c in columns) + " |",
+             "|---|---|---|" + "---|" * len(columns)]
+    for scene, path in dict.fromkeys((r["scene"], r["path"]) for r in rows):
+        found = {str(r["views"]): r for r in rows if (r["scene"], r["path"]) == (scene, path)}
+        true = next(iter(found.values()))["true"]
+        cells = [f"{found[c]['pred']} ({found[c]['f1']:.2f})" if c in found else "" for c in columns]
+        lines.append(f"| {scene} | {path} | {true} | " + " | ".join(cells) + " |")
+    lines += ["", "| path | " + " | ".join(f"MAPE % N = {c}" for c in columns) + " |", "|---|" + "---|" * len(columns)]
+    for path in dict.fromkeys(r["path"] for r in rows):
+        cells = []
+        for c in columns:
+            sub = [r for r in rows if r["path"] == path and str(r["views"]) == c]
+            cells.append(f"{100 * np.mean([r['ape'] for r in sub]):.1f}" if sub else "")
+        lines.append(f"| {path} | " + " | ".join(cells) + " |")
+    lines += ["", "Scenes: `sparse_masks.SPECS` (the generator along the real capture path, 147 views at 320x240) with the "
+              "generator's moderate masks, the masked views picked by `cropnerf-pick-views`; CPU preset, one training per "
+              "row and N, on this project's 2-core CPU machine. A dev split: `ns-cropcount --load-config` warns below a "
+              "quarter of the views masked because of this table."]
+    (results / "sparse_masks_nerf.md").write_text("\n".join(lines) + "\n")
+    (results / "sparse_masks_nerf.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n")
+    print("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, required=True, help="folder for scenes, runs and counts (reused)")
+    parser.add_argument("--views", nargs="+", default=[*map(str, VIEW_COUNTS), "all"],
+                        help="masked view counts N ('all' for every view)")
+    parser.add_argument("--scenes", nargs="+", default=["sparse-cotton-21"], help="names of sparse_masks.SPECS")
+    parser.add_argument("--preset", default="moderate", help="the generator's mask noise preset")
+    parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results")
+    args = parser.parse_args()
+    if any(v != "all" and (not v.isdigit() or int(v) < 1) for v in args.views):
+        parser.error("--views: each N is a positive whole number or 'all'")
+    specs = {s.name: s for s, _ in SPECS}
+    unknown = [s for s in args.scenes if s not in specs]
+    if unknown:
+        parser.error(f"--scenes: unknown {', '.join(unknown)}; choose from {', '.join(specs)}")
+    work = args.work.absolute()
+    command = "python benchmarks/sparse_masks_nerf.py " + " ".join(sys.argv[1:])
+    fresh: list[dict] = []
+    for name in args.scenes:
+        scene = work / "scenes" / f"{name}-{args.preset}"
+        if not (scene / "ground_truth.json").is_file():
+            generate_scene(scene, replace(specs[name].config, mask_noise=args.preset), overwrite=True)
+        for views in args.views:
+            label = f"{name}-{args.preset}-{views}"
+            subset = masked_copy(scene, None if views == "all" else int(views), work / "scenes" / label)
+            fresh += [{**r, "scene": f"{name} ({args.preset})", "views": views if views == "all" else int(views),
+                       "command": command} for r in evaluate(label, subset, work)]
+    earlier = args.results / "sparse_masks_nerf.json"  # read only now: another run may have written it meanwhile
+    rows = json.loads(earlier.read_text())["rows"] if earlier.is_file() else []
+    keep = {(r["scene"], r["path"], str(r["views"])) for r in fresh}
+    rows = [r for r in rows if (r["scene"], r["path"], str(r["views"])) not in keep] + fresh
+    rows.sort(key=lambda r: (r["scene"], r["path"], np.inf if r["views"] == "all" else r["views"]))
+    write_results(rows, args.results)
+
+
+if __name__ == "__main__":
+    main()
