@@ -17,7 +17,7 @@ from scipy import ndimage
 
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.cli._output import atomic_path
-from cropnerf_ns.cli.cropcount import CropCountArgs, main
+from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, main
 from cropnerf_ns.counting import CountingConfig
 
 CENTERS = [(0.0, 0.0, 0.0), (0.06, 0.0, 0.0), (0.0, 0.2, 0.05)]
@@ -259,3 +259,17 @@ def test_semantic_only_masks_are_counted_as_such_and_recorded(scene, tmp_path):
     result = json.loads((tmp_path / "out" / "count.json").read_text())
     assert result["parameters"]["semantic_only_masks"] is True
     assert 2 <= result["count"] <= 3  # the two touching spheres share a label in every view
+
+
+def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_path):
+    assert few_masks_warning(scene) is None  # every view (12) has a mask
+    sparse = tmp_path / "sparse"
+    shutil.copytree(scene, sparse)
+    masks = sorted((sparse / "instances").glob("*.png"))
+    for path in masks[3:]:
+        path.unlink()
+    assert few_masks_warning(sparse) is None  # 3 of 12
+    masks[2].unlink()
+    warning = few_masks_warning(sparse)
+    assert warning.startswith(f"{sparse}: only 2 of 12 views have masks")
+    assert f"label 1 more with `cropnerf-pick-views {sparse} -n 1 --extend`" in warning
