@@ -19,6 +19,7 @@ from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.cli._output import atomic_path
 from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, main
 from cropnerf_ns.counting import CountingConfig
+from cropnerf_ns.data import load_scene
 
 CENTERS = [(0.0, 0.0, 0.0), (0.06, 0.0, 0.0), (0.0, 0.2, 0.05)]
 RADII = [0.03, 0.03, 0.03]
@@ -262,14 +263,14 @@ def test_semantic_only_masks_are_counted_as_such_and_recorded(scene, tmp_path):
 
 
 def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_path):
-    assert few_masks_warning(scene) is None  # every view (12) has a mask
+    assert few_masks_warning(load_scene(scene)) is None  # every view (12) has a mask
     sparse = tmp_path / "sparse"
     shutil.copytree(scene, sparse)
     masks = sorted((sparse / "instances").glob("*.png"))
     for path in masks[3:]:
         path.unlink()
-    assert few_masks_warning(sparse) is None  # 3 of 12
+    assert few_masks_warning(load_scene(sparse)) is None  # 3 of 12
     masks[2].unlink()
-    warning = few_masks_warning(sparse)
+    warning = few_masks_warning(load_scene(sparse))
     assert warning.startswith(f"{sparse}: only 2 of 12 views have masks")
     assert f"label 1 more with `cropnerf-pick-views {sparse} -n 1 --extend`" in warning

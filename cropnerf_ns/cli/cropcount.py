@@ -332,7 +332,6 @@ def _count_trained(args: CropCountArgs) -> int:
     output_dir = args.output_dir or info.config_path.parent / DEFAULT_OUTPUT
     check_output_dir(output_dir)
     CONSOLE.print(f"Scene: {info.scene_path} (from {info.scene_source})", highlight=False, soft_wrap=True)
-    few = few_masks_warning(info.scene_path)
     with _progress() as progress:
         task = progress.add_task("Loading the model", total=None)
         trained: TrainedModel = load_trained(info)
@@ -360,6 +359,7 @@ def _count_trained(args: CropCountArgs) -> int:
         "export": {k: v for k, v in vars(args.export).items() if not k.startswith("_")},
         "plant_box_source": clouds.box_source,
     }
+    few = few_masks_warning(trained.scene)
     if few:
         result = replace(result, warnings=(*result.warnings, few))
     write_clouds(output_dir, clouds)
@@ -369,17 +369,16 @@ def _count_trained(args: CropCountArgs) -> int:
     return 0
 
 
-def few_masks_warning(scene_path: Path) -> str | None:
+def few_masks_warning(scene: Scene) -> str | None:
     """With --load-config: what to do when fewer than :data:`MIN_MASKED_SHARE` of the views have masks."""
-    scene = load_scene(scene_path, require_images=False)
     masked, total = len(scene.masked_views), len(scene.views)
     wanted = int(np.ceil(MIN_MASKED_SHARE * total))
     if masked >= wanted:
         return None
     return (
-        f"{scene_path}: only {masked} of {total} views have masks; counts from a trained model were 20 to 45 % off"
+        f"{scene.root}: only {masked} of {total} views have masks; counts from a trained model were up to 45 % off"
         f" with masks on 5 to 20 of 147 views and within 5 % with 40: label {wanted - masked} more with"
-        f" `cropnerf-pick-views {scene_path} -n {wanted - masked} --extend`"
+        f" `cropnerf-pick-views {scene.root} -n {wanted - masked} --extend`"
     )
 
 
