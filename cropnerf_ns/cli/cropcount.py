@@ -62,7 +62,7 @@ DEFAULT_OUTPUT = "cropcount"
 """``--load-config`` writes into ``<run folder>/cropcount`` unless ``--output-dir`` is given."""
 MIN_MASKED_SHARE = 0.25
 """``--load-config`` warns when fewer than this share of the views have masks: from a trained CPU model, masks on
-5 / 10 / 20 of 147 views counted 16 / 26 / 19 of 20 bolls and 29 of 20 apples (20 views), 40 views 20 and 21 of
+5 / 10 / 20 of 147 views counted 16 / 26 / 19 of 20 bolls and 108 / 98 / 29 of 20 apples, 40 views 20 and 21 of
 20 (``benchmarks/results/sparse_masks_nerf.md``): the crop field and the crop pixels that shape the density come
 from the masked views. The warning changes no count; points mode needs fewer masks
 (``benchmarks/results/sparse_masks.md``)."""
@@ -376,7 +376,7 @@ def few_masks_warning(scene: Scene) -> str | None:
     if masked >= wanted:
         return None
     return (
-        f"{scene.root}: only {masked} of {total} views have masks; counts from a trained model were up to 45 % off"
+        f"{scene.root}: only {masked} of {total} views have masks; counts from a trained model were up to five times the truth"
         f" with masks on 5 to 20 of 147 views and within 5 % with 40: label {wanted - masked} more with"
         f" `cropnerf-pick-views {scene.root} -n {wanted - masked} --extend`"
     )
