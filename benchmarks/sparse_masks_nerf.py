@@ -29,7 +29,7 @@ from sparse_masks import SPECS
 from cropnerf_ns.cli.pick_views import pick_views
 from cropnerf_ns.data import load_scene
 from cropnerf_ns.data.scene import MASKS_DIR
-from cropnerf_ns.synthetic import generate_scene
+from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, generate_scene
 
 VIEW_COUNTS = (5, 10, 20, 40)
 
@@ -92,7 +92,8 @@ def main() -> None:
     parser.add_argument("--views", nargs="+", default=[*map(str, VIEW_COUNTS), "all"],
                         help="masked view counts N ('all' for every view)")
     parser.add_argument("--scenes", nargs="+", default=["sparse-cotton-21"], help="names of sparse_masks.SPECS")
-    parser.add_argument("--preset", default="moderate", help="the generator's mask noise preset")
+    parser.add_argument("--preset", default="moderate", choices=list(MASK_NOISE_PRESETS),
+                        help="the generator's mask noise preset")
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args()
     if any(v != "all" and (not v.isdigit() or int(v) < 1) for v in args.views):
@@ -109,10 +110,11 @@ def main() -> None:
         if not (scene / "ground_truth.json").is_file():
             generate_scene(scene, replace(specs[name].config, mask_noise=args.preset), overwrite=True)
         for views in args.views:
+            n = None if views == "all" else int(views)
             label = f"{name}-{args.preset}-{views}"
-            subset = masked_copy(scene, None if views == "all" else int(views), work / "scenes" / label)
-            fresh += [{**r, "scene": f"{name} ({args.preset})", "views": views if views == "all" else int(views),
-                       "command": command} for r in evaluate(label, subset, work)]
+            subset = masked_copy(scene, n, work / "scenes" / label)
+            fresh += [{**r, "scene": f"{name} ({args.preset})", "views": n or "all", "command": command}
+                      for r in evaluate(label, subset, work)]
     earlier = args.results / "sparse_masks_nerf.json"  # read only now: another run may have written it meanwhile
     rows = json.loads(earlier.read_text())["rows"] if earlier.is_file() else []
     keep = {(r["scene"], r["path"], str(r["views"])) for r in fresh}

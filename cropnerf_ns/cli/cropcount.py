@@ -376,8 +376,8 @@ def few_masks_warning(scene: Scene) -> str | None:
     if masked >= wanted:
         return None
     return (
-        f"{scene.root}: only {masked} of {total} views have masks; counts from a trained model were up to five times the truth"
-        f" with masks on 5 to 20 of 147 views and within 5 % with 40: label {wanted - masked} more with"
+        f"{scene.root}: only {masked} of {total} views have masks; counts from a trained model were up to five"
+        f" times the truth with masks on 5 to 20 of 147 views and within 5 % with 40: label {wanted - masked} more with"
         f" `cropnerf-pick-views {scene.root} -n {wanted - masked} --extend`"
     )
 
