@@ -10,6 +10,12 @@ if [ ! -x "$venv/bin/python" ]; then
     "${PYTHON:-python3}" -m venv "$venv"
 fi
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    # PyPI's torch for x86_64 is a CUDA build: the finished .venv takes about 8 GB.
+    free_kb="$(df -Pk "$repo" | awk 'NR==2 {print $4}')"
+    if [ ! -x "$venv/bin/torchrun" ] && [ "${free_kb:-0}" -lt $((8 * 1024 * 1024)) ]; then
+        echo "[setup] error: $((free_kb / 1024 / 1024)) GB free on the disk of $repo; the environment needs about 8 GB (free space, then run this again)" >&2
+        exit 1
+    fi
     echo "[setup] installing cropnerf-ns and its dependencies into $venv (first run takes a few minutes)" >&2
     # PyPI's torchvision only imports beside this torch build; it runs on CPU and GPU alike.
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check torch==2.14.1 torchvision==0.29.1
