@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
+import torch
 
 from cropnerf_ns.data.dataparser import CropDataParserConfig
 from cropnerf_ns.data.scene import load_scene
@@ -101,3 +102,24 @@ def test_true_crop_points_pass_and_normalised_ones_fail_the_frame_check(small_sc
     frame = _frame(small_scene, _parse(small_scene))
     problem = frame_problem(scene, frame.to_model(crop))
     assert problem is not None and "outside every view" in problem and "normalised frame" in problem
+
+
+def test_the_look_at_region_is_where_the_axes_meet_or_else_the_surfaces() -> None:
+    from nerfstudio.cameras.cameras import Cameras
+
+    from cropnerf_ns.data.cameras import look_at
+    from cropnerf_ns.export.clouds import _look_at
+
+    target = np.array([0.1, -0.2, 0.3])
+    ring = [look_at(target + 2.0 * np.array([np.cos(a), np.sin(a), 0.5]), target) for a in np.linspace(0, 6, 8)]
+    surfaces = np.array([[5.0, 5.0, 5.0], [5.0, 6.0, 5.0], [5.0, 7.0, 5.0]])
+
+    def cameras(c2w: list) -> Cameras:
+        poses = torch.tensor(np.stack([m[:3] for m in c2w]), dtype=torch.float32)
+        return Cameras(camera_to_worlds=poses, fx=100.0, fy=100.0, cx=50.0, cy=50.0)
+
+    centre, radius = _look_at(cameras(ring), surfaces)
+    assert np.allclose(centre, target, atol=1e-4) and radius == pytest.approx(0.5 * 2.0 * np.sqrt(1.25), rel=1e-4)
+    forward = [np.concatenate([np.eye(4)[:3, :3], [[x], [0.0], [0.0]]], axis=1) for x in (0.0, 1.0, 2.0)]
+    centre, _ = _look_at(cameras(forward), surfaces)  # parallel axes meet nowhere
+    assert np.allclose(centre, [5.0, 6.0, 5.0])

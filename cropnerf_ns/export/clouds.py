@@ -9,8 +9,9 @@ the rays are aimed at the plant instead, in three stages:
    are rays with opacity above ``min_opacity``, crop points those whose crop
    probability (per unit of opacity) exceeds ``crop_threshold``.
 2. *Plant box*: the cameras look at the plant, so it lies in the look-at
-   region (the least-squares meeting point of the optical axes, half the
-   median camera distance around it). The box is the robust extent
+   region (the least-squares meeting point of the optical axes, or the
+   median surveyed surface where the axes meet nowhere; half the median
+   camera distance around it). The box is the robust extent
    (``box_quantile``, after dropping far strays) of the survey's crop points
    in that region, grown by ``box_margin`` of its largest side so that the
    leaves around the crops (the occluders counting needs) are inside, and
@@ -76,6 +77,7 @@ from nerfstudio.configs.base_config import InstantiateConfig
 from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.utils.math import intersect_aabb
 
+from cropnerf_ns.data.cameras import look_at_point
 from cropnerf_ns.export.loading import ExportError, TrainedModel
 from cropnerf_ns.export.mask_vote import mask_votes, voted_crop_probability
 from cropnerf_ns.model.field import CROP_LOGIT
@@ -175,7 +177,7 @@ class CloudExporter:
         survey = _render(model, cameras, _grid_pixels(cameras, cfg.survey_rays), None, cfg.chunk, "Surveying the scene", report)
         hit = survey["opacity"] > cfg.min_opacity
         is_crop = hit & (survey["crop"] > cfg.crop_threshold * survey["opacity"])
-        centre, radius = _look_at(cameras)
+        centre, radius = _look_at(cameras, survey["points"][hit])
         near = np.linalg.norm(survey["points"] - centre, axis=1) < radius
         if np.count_nonzero(is_crop & near) >= MIN_BOX_POINTS:
             box_min, box_max = _robust_box(survey["points"][is_crop & near], cfg.box_quantile, cfg.box_margin)
@@ -334,14 +336,16 @@ def _robust_box(points: np.ndarray, quantile: float, margin: float) -> tuple[np.
     return lo - grow, hi + grow
 
 
-def _look_at(cameras) -> tuple[np.ndarray, float]:
-    """The region the cameras look at: the least-squares meeting point of their optical axes and half the
-    median camera distance to it (model frame)."""
+def _look_at(cameras, surfaces: np.ndarray) -> tuple[np.ndarray, float]:
+    """The region the cameras look at (model frame): the meeting point of their optical axes
+    (:func:`~cropnerf_ns.data.cameras.look_at_point`) or, where the axes meet nowhere (a forward-facing
+    capture), the median of the ``surfaces`` (N, 3) they see; and half the median camera distance to it."""
     c2w = cameras.camera_to_worlds.cpu().numpy().astype(np.float64)
-    origins, axes = c2w[:, :, 3], -c2w[:, :, 2]  # OpenGL: the camera looks down -z
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    projectors = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-    centre = np.linalg.lstsq(projectors.sum(axis=0), np.einsum("nij,nj->i", projectors, origins), rcond=None)[0]
+    origins = c2w[:, :, 3]
+    try:
+        centre = look_at_point(c2w)
+    except ValueError:
+        centre = np.median(surfaces, axis=0) if len(surfaces) else origins.mean(axis=0)
     return centre, 0.5 * float(np.median(np.linalg.norm(origins - centre, axis=1)))
 
 
