@@ -82,6 +82,21 @@ def test_the_clouds_are_on_the_plant_with_colour_and_crop_probability(counted, t
     assert picture.format == "PNG" and picture.size[0] > 600
 
 
+def test_views_without_masks_are_left_out_and_the_count_holds(trained_cotton, tmp_path) -> None:
+    sparse = shutil.copytree(trained_cotton.scene, tmp_path / "sparse")
+    for mask in sorted((sparse / "instances").glob("*.png"))[::3]:
+        mask.unlink()  # 40 of the 60 views keep their masks
+    done = _cropcount("--load-config", str(trained_cotton.workdir / trained_cotton.config), "--data", str(sparse),
+                      "--output-dir", "count", cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    result = json.loads((tmp_path / "count" / "count.json").read_text())
+    truth = json.loads((sparse / "ground_truth.json").read_text())
+    print(f"count {result['count']} of {truth['count']} with {result['parameters']['num_masked_views']} masked views")
+    assert result["parameters"]["num_masked_views"] == 40
+    assert not any("views have masks" in warning for warning in result["warnings"])  # 40 of 60 is enough
+    assert abs(result["count"] - truth["count"]) <= 1
+
+
 def test_a_changed_scene_and_a_file_as_output_dir_are_refused(trained_cotton, tmp_path, capsys) -> None:
     config = trained_cotton.workdir / trained_cotton.config
     scene = tmp_path / "moved"
