@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cropnerf_ns.cli._output import write_json_atomic, write_text_atomic
 from cropnerf_ns.export.scoring import centroid_scores
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
 
@@ -124,7 +125,6 @@ def evaluate(name: str, scene: Path, work: Path) -> list[dict]:
 
 
 def write_results(rows: list[dict], results: Path, command: str) -> None:
-    results.mkdir(parents=True, exist_ok=True)
     lines = ["# Accuracy on NeRF clouds (CPU preset) beside points mode on the reference clouds", "",
              f"Command: `{command}`", "",
              "| scene | path | true | pred | F1 | precision | recall |", "|---|---|---|---|---|---|---|"]
@@ -136,8 +136,8 @@ def write_results(rows: list[dict], results: Path, command: str) -> None:
         sub = [r for r in rows if r["path"] == path]
         lines.append(f"| {path} | {100 * np.mean([r['ape'] for r in sub]):.1f} | {np.mean([r['f1'] for r in sub]):.2f}"
                      f" | {len(sub)} |")
-    (results / "nerf_accuracy.md").write_text("\n".join(lines) + "\n")
-    (results / "nerf_accuracy.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2) + "\n")
+    write_text_atomic(results / "nerf_accuracy.md", "\n".join(lines) + "\n")
+    write_json_atomic(results / "nerf_accuracy.json", {"command": command, "rows": rows})
     print("\n".join(lines))
 
 

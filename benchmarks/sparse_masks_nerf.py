@@ -26,6 +26,7 @@ import numpy as np
 from nerf_accuracy import evaluate
 from sparse_masks import SPECS
 
+from cropnerf_ns.cli._output import write_json_atomic, write_text_atomic
 from cropnerf_ns.cli.pick_views import pick_views
 from cropnerf_ns.data import load_scene
 from cropnerf_ns.data.scene import MASKS_DIR
@@ -56,7 +57,6 @@ def masked_copy(scene: Path, n: int | None, folder: Path) -> Path:
 
 def write_results(rows: list[dict], results: Path) -> None:
     """Markdown table (count and F1 per N, per path) and the rows as JSON (each row names its command)."""
-    results.mkdir(parents=True, exist_ok=True)
     columns = [str(n) for n in sorted({r["views"] for r in rows if r["views"] != "all"})] + ["all"]
     commands = "; ".join(f"`{c}`" for c in dict.fromkeys(r["command"] for r in rows))
     lines = ["# Counting against the number of masked views, full path (CPU preset) beside points mode", "",
@@ -81,8 +81,8 @@ def write_results(rows: list[dict], results: Path) -> None:
               "generator's moderate masks, the masked views picked by `cropnerf-pick-views`; CPU preset, one training per "
               "row and N, on this project's 2-core CPU machine. A dev split: `ns-cropcount --load-config` warns below a "
               "quarter of the views masked because of this table."]
-    (results / "sparse_masks_nerf.md").write_text("\n".join(lines) + "\n")
-    (results / "sparse_masks_nerf.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n")
+    write_text_atomic(results / "sparse_masks_nerf.md", "\n".join(lines) + "\n")
+    write_json_atomic(results / "sparse_masks_nerf.json", {"rows": rows})
     print("\n".join(lines))
 
 
