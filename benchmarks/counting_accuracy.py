@@ -262,8 +262,8 @@ def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
         value = getattr(default, name)
         for f in (0.7, 1.3):
             moved = type(value)(round(value * f)) if isinstance(value, int) else value * f
-            if name in ("size_min_coverage", "size_max_blocked", "size_landing", "min_support", "min_ownership",
-                        "min_seen_area"):
+            if name in ("size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support",
+                        "min_ownership", "min_seen_area"):
                 moved = min(moved, 1.0)
             configs.append((f"{name} x{f}", replace(default, **{name: moved}), None))
     return configs

@@ -9,7 +9,13 @@ import pytest
 
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
-from cropnerf_ns.counting.size import corrected_size, extent_diameter, instance_extents, robust_diameter
+from cropnerf_ns.counting.size import (
+    corrected_size,
+    damped_size,
+    extent_diameter,
+    instance_extents,
+    robust_diameter,
+)
 
 RNG_SEED = 3
 
@@ -109,4 +115,21 @@ def test_a_partition_inconsistent_with_its_size_asks_for_another():
     # with twice the size, single crops (1) and merged pairs (2): the smaller instances give the size
     extents = np.r_[rng.normal(1.0, 0.05, 60), rng.normal(2.0, 0.1, 40)]
     assert corrected_size(2.0, extents, config) == pytest.approx(1.0, rel=0.1)
+    # severe masks: most instances are merged groups as large as the size assumed (the median reads 1.1 of it,
+    # as apple_71_severe's did), but the isolated crops still read half of it
+    extents = np.r_[rng.normal(1.0, 0.05, 30), rng.normal(2.2, 0.2, 70)]
+    assert np.median(extents) / 2.0 > 1.0
+    assert corrected_size(2.0, extents, config) == pytest.approx(1.0, rel=0.1)
     assert corrected_size(1.0, np.zeros(0), config) is None
+
+
+def test_a_correction_that_turns_back_is_halved():
+    # cotton_61_severe at half the estimate: pieces lift the size to 1.125 of it (overshoot), whose smallest
+    # instances then read 0.715; the size lies between the two, so the step back is halved (in log-size)
+    assert damped_size([0.5, 1.125], 0.715) == pytest.approx(np.sqrt(0.715 * 1.125))
+    assert damped_size([2.0, 1.0], 1.5) == pytest.approx(np.sqrt(1.5))
+    # same direction, the first pass, or no correction: as proposed
+    assert damped_size([0.5, 1.125], 1.4) == 1.4
+    assert damped_size([1.0], 0.5) == 0.5
+    assert damped_size([0.5, 1.125], None) is None
+

@@ -32,7 +32,7 @@ PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 """The variants of the paper's ablation table; they use ``num_subclusters`` (K)."""
 
 _FRACTIONS = (
-    "size_min_coverage", "size_max_blocked", "size_landing", "min_support", "min_ownership", "min_seen_area"
+    "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership", "min_seen_area"
 )
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
 _AT_LEAST_ONE = (
@@ -91,12 +91,19 @@ class CountingConfig:
     """... by this share of the rim per step (0.35, 0.5, 0.65, ... 1), so the least hidden regions still size
     the crop: every hidden region reads small (on a lobed boll with 20 masked views, 0.79 of the truth)."""
     size_tolerance: float = 0.2
-    """After each partition its instances are measured (median extent, :func:`cropnerf_ns.counting.size.
-    instance_extents`). Smaller than the diameter it assumed by more than a factor ``1 + size_tolerance``, they
-    are whole crops and merged pairs of a smaller size: it re-runs with a smaller size. Right sizes read 0.9 to
-    1.3 of the assumed one, twice the true size about 0.55."""
-    size_landing: float = 0.25
-    """... the quantile of the instances' extents taken then: the smaller instances are the single crops."""
+    """After each partition its instances are measured (extents, :func:`cropnerf_ns.counting.size.
+    instance_extents`). When their ``size_check_quantile`` is smaller than the diameter assumed by more than a
+    factor ``1 + size_tolerance``, the size was too large (isolated crops whole, touching ones merged): it
+    re-runs with a smaller size. At the estimated size that quartile read 0.92 to 1.12 of it on blender-dev,
+    at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73."""
+    size_check_quantile: float = 0.25
+    """... the quantile of the instances' extents compared: the smaller instances are the single crops (the
+    median cannot see a size too large under severe masks, where merged masks inflate the larger extents as
+    much as the excess size does: it read up to 1.13 of twice the size)."""
+    size_landing: float = 0.1
+    """... the quantile of the instances' extents taken then: the smallest instances are the isolated crops
+    (at twice the estimate it landed on 0.80 to 1.06 of it on nine blender-dev cases; the lower quartile
+    landed on 0.94 to 1.46)."""
     size_pieces: float = 0.35
     """Instances larger than the assumed diameter by more than a factor ``1 + size_pieces`` are pieces of crops
     (about 1.45 at half the true size): it re-runs with a larger size

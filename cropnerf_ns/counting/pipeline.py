@@ -70,7 +70,13 @@ from cropnerf_ns.counting.partition import (
     voxel_subclusters,
 )
 from cropnerf_ns.counting.refine import resolve_fragments
-from cropnerf_ns.counting.size import corrected_size, estimate_diameter, extent_diameter, instance_extents
+from cropnerf_ns.counting.size import (
+    corrected_size,
+    damped_size,
+    estimate_diameter,
+    extent_diameter,
+    instance_extents,
+)
 from cropnerf_ns.data.cameras import Camera
 
 MaskSource = Union[np.ndarray, Callable[[], np.ndarray]]
@@ -197,7 +203,7 @@ def count_instances(
         if diameter is None:
             break
         passes.append(diameter)
-        diameter = corrected_size(diameter, instance_extents(points, point_label), config)
+        diameter = damped_size(passes, corrected_size(diameter, instance_extents(points, point_label), config))
         if diameter is None:
             break
     diameter = passes[-1] if passes else None

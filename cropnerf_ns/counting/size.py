@@ -110,23 +110,39 @@ def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) 
     """The diameter to partition again with, or None when the partition agrees with the ``assumed`` one.
 
     ``extents`` are :func:`instance_extents` of the partition cut with
-    ``assumed``; their median (of instances, not points) is the partition's
-    size. Smaller than ``assumed`` by more than a factor ``1 + size_tolerance``:
-    the instances are whole crops and pairs of them (a size too large lets
-    neighbours merge), so the size of the smaller ones is taken (the
-    ``size_landing`` quantile). Larger by more than a factor ``1 + size_pieces``: the
-    instances are pieces of crops held apart by the span limit (a piece reads
-    about 1.45 times the size assumed whatever the crop's size), and a crop is
-    at least that ratio larger than a piece, so the size is taken that ratio
-    beyond the pieces' (``median^2 / assumed``). Between the two the size
-    stands: right sizes read 0.9 to 1.3, as merged neighbours and severe masks
-    inflate the extents, and taking those would merge more.
+    ``assumed`` (one per instance, not per point). Pieces are checked first
+    (their fragments also read small), then merges. A size too large leaves the
+    isolated crops whole and merges the touching ones, so its smaller
+    instances are single crops well below it: when the ``size_check_quantile``
+    of the extents is smaller than ``assumed`` by more than a factor ``1 +
+    size_tolerance``, the size of the smallest instances is taken (the
+    ``size_landing`` quantile). Merged pairs and severe masks inflate the
+    larger extents as much as the excess size does, so the median cannot see
+    this (at twice the size it read 0.55 to 1.13 under severe masks, the lower
+    quartile 0.47 to 0.73). When the median is larger than ``assumed`` by more
+    than a factor ``1 + size_pieces``, the instances are pieces of crops held
+    apart by the span limit (a piece reads about 1.45 times the size assumed
+    whatever the crop's size), and a crop is at least that ratio larger than a
+    piece, so the size is taken that ratio beyond the pieces'
+    (``median^2 / assumed``). Otherwise the size stands.
     """
     if len(extents) == 0:
         return None
     ratio = float(np.median(extents)) / assumed
-    if ratio < 1.0 / (1.0 + config.size_tolerance):
-        return float(np.quantile(extents, config.size_landing))
     if ratio > 1.0 + config.size_pieces:
         return assumed * ratio**2
+    if np.quantile(extents, config.size_check_quantile) < assumed / (1.0 + config.size_tolerance):
+        return float(np.quantile(extents, config.size_landing))
     return None
+
+
+def damped_size(passes: Sequence[float], proposed: float | None) -> float | None:
+    """The next partition's diameter: ``proposed`` (:func:`corrected_size` of the last of ``passes``), or, when it
+    turns back from the previous correction (up then down, or down then up), the geometric mean of it and the
+    last size: the size is then bracketed, and each correction overshoots (pieces are corrected by their ratio
+    squared, merges land on the smallest instances)."""
+    if proposed is None or len(passes) < 2:
+        return proposed
+    last, before = passes[-1], passes[-2]
+    return float(np.sqrt(proposed * last)) if (proposed - last) * (last - before) < 0 else proposed
+
