@@ -11,9 +11,9 @@ from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
 from cropnerf_ns.counting.size import (
     corrected_size,
-    damped_size,
     extent_diameter,
     instance_extents,
+    next_size,
     robust_diameter,
 )
 
@@ -123,13 +123,23 @@ def test_a_partition_inconsistent_with_its_size_asks_for_another():
     assert corrected_size(1.0, np.zeros(0), config) is None
 
 
-def test_a_correction_that_turns_back_is_halved():
+def test_a_correction_that_turns_back_is_halved_and_none_multiplies_the_count():
     # cotton_61_severe at half the estimate: pieces lift the size to 1.125 of it (overshoot), whose smallest
     # instances then read 0.715; the size lies between the two, so the step back is halved (in log-size)
-    assert damped_size([0.5, 1.125], 0.715) == pytest.approx(np.sqrt(0.715 * 1.125))
-    assert damped_size([2.0, 1.0], 1.5) == pytest.approx(np.sqrt(1.5))
-    # same direction, the first pass, or no correction: as proposed
-    assert damped_size([0.5, 1.125], 1.4) == 1.4
-    assert damped_size([1.0], 0.5) == 0.5
-    assert damped_size([0.5, 1.125], None) is None
-
+    assert next_size([0.5, 1.125], [106, 16], 0.715) == (pytest.approx(np.sqrt(0.715 * 1.125)), 2)
+    assert next_size([2.0, 1.0], [10, 21], 1.5) == (pytest.approx(np.sqrt(1.5)), 2)
+    # same direction upwards, the first pass: as proposed; no correction: keep the last partition
+    assert next_size([0.5, 1.125], [106, 16], 1.4) == (1.4, 2)
+    assert next_size([1.0], [20], 0.5) == (0.5, 1)
+    assert next_size([0.5, 1.125], [106, 16], None) == (None, 1)
+    # twice the size landed on the isolated crops: the count may grow up to the square of the shrink
+    assert next_size([2.0, 1.0], [10, 23], None) == (None, 1)
+    # pear_81_moderate with max_span x0.7: the landing on 0.47 of the size took 146 instances to 967, more
+    # than (1 / 0.47)^2 = 4.4 times: pieces, so the size before is kept
+    assert next_size([1.0, 0.47], [146, 967], None) == (None, 0)
+    assert next_size([1.0, 0.47], [146, 967], 0.3) == (None, 0)
+    # landing twice in a row: keep the size before the first
+    assert next_size([1.0, 0.6], [20, 30], 0.4) == (None, 0)
+    assert next_size([2.0, 1.0, 0.7], [10, 20, 25], 0.5) == (None, 1)
+    # but a landing after a halved step back is no cascade
+    assert next_size([0.5, 1.125, 0.9], [106, 16, 20], 0.8) == (0.8, 3)

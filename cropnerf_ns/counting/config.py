@@ -32,7 +32,8 @@ PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 """The variants of the paper's ablation table; they use ``num_subclusters`` (K)."""
 
 _FRACTIONS = (
-    "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership", "min_seen_area"
+    "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership",
+    "min_seen_area",
 )
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
 _AT_LEAST_ONE = (

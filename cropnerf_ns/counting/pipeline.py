@@ -20,10 +20,11 @@ scale-free and with no per-crop parameter:
    instead of a fixed K that caps the count of chained clusters. The
    partition then measures ``d`` against the 3D extent of the instances it
    found and re-runs with a corrected size when they disagree (crops cut in
-   pieces read larger than ``1 + size_pieces`` times ``d``, whole crops and
-   merged pairs smaller than ``d / (1 + size_tolerance)``;
-   :func:`cropnerf_ns.counting.size.corrected_size`), so a size wrong by
-   half or twice costs a re-run, not a multiplied count.
+   pieces: a median extent above ``1 + size_pieces`` times ``d``; merged
+   neighbours: isolated crops, the lower quartile, below ``d / (1 +
+   size_tolerance)``; :func:`cropnerf_ns.counting.size.corrected_size`, a
+   correction that turns back halved), so a size wrong by half or twice
+   costs a re-run, not a multiplied count.
 2. *Votes by real visibility*: a view votes on a pair only with labels that
    hold a majority of each subcluster's visible area, weighted by both
    reliabilities (``r = v c``); a same-label vote counts less when the mask
@@ -72,10 +73,10 @@ from cropnerf_ns.counting.partition import (
 from cropnerf_ns.counting.refine import resolve_fragments
 from cropnerf_ns.counting.size import (
     corrected_size,
-    damped_size,
     estimate_diameter,
     extent_diameter,
     instance_extents,
+    next_size,
 )
 from cropnerf_ns.data.cameras import Camera
 
@@ -198,15 +199,24 @@ def count_instances(
             semantic_only,
         )
     passes: list[float] = []
+    counts: list[int] = []
+    partitions: list[tuple[np.ndarray, int, int]] = []
+    keep = 0
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
-        point_label, num_super, num_sub = _partition(cameras, masks, clouds, eps, diameter, config, report)
+        partitions.append(_partition(cameras, masks, clouds, eps, diameter, config, report))
+        keep = len(partitions) - 1
         if diameter is None:
             break
         passes.append(diameter)
-        diameter = damped_size(passes, corrected_size(diameter, instance_extents(points, point_label), config))
+        labels_now = partitions[-1][0]
+        counts.append(len(np.unique(labels_now[labels_now >= 0])))
+        proposed = corrected_size(diameter, instance_extents(points, labels_now), config)
+        diameter, keep = next_size(passes, counts, proposed)
         if diameter is None:
             break
-    diameter = passes[-1] if passes else None
+        keep = min(keep, len(partitions) - 1)
+    point_label, num_super, num_sub = partitions[keep]
+    diameter = passes[keep] if passes else None
     labels = np.full(n_input, -1, dtype=np.int64)
     labels[kept] = point_label
     labels = _renumber(labels)

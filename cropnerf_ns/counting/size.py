@@ -14,8 +14,9 @@ The partition then checks the size it was cut with against the 3D extent of
 the instances it found (:func:`instance_extents`, :func:`corrected_size`), a
 cue the masks do not bias: cut with half the true diameter, every crop comes
 out in pieces whose extent is well above the size assumed; cut with twice
-it, most instances are still single crops, well below it. The count re-runs
-with the corrected size (at most ``size_passes`` partitions in all).
+it, the isolated crops stay whole, well below it. The count re-runs with the
+corrected size (at most ``size_passes`` partitions in all; :func:`damped_size`
+halves a correction that turns back).
 """
 
 from __future__ import annotations
@@ -110,21 +111,21 @@ def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) 
     """The diameter to partition again with, or None when the partition agrees with the ``assumed`` one.
 
     ``extents`` are :func:`instance_extents` of the partition cut with
-    ``assumed`` (one per instance, not per point). Pieces are checked first
-    (their fragments also read small), then merges. A size too large leaves the
-    isolated crops whole and merges the touching ones, so its smaller
-    instances are single crops well below it: when the ``size_check_quantile``
-    of the extents is smaller than ``assumed`` by more than a factor ``1 +
-    size_tolerance``, the size of the smallest instances is taken (the
-    ``size_landing`` quantile). Merged pairs and severe masks inflate the
-    larger extents as much as the excess size does, so the median cannot see
-    this (at twice the size it read 0.55 to 1.13 under severe masks, the lower
-    quartile 0.47 to 0.73). When the median is larger than ``assumed`` by more
-    than a factor ``1 + size_pieces``, the instances are pieces of crops held
-    apart by the span limit (a piece reads about 1.45 times the size assumed
-    whatever the crop's size), and a crop is at least that ratio larger than a
-    piece, so the size is taken that ratio beyond the pieces'
-    (``median^2 / assumed``). Otherwise the size stands.
+    ``assumed`` (one per instance, not per point). When their median is
+    larger than ``assumed`` by more than a factor ``1 + size_pieces``, the
+    instances are pieces of crops held apart by the span limit (a piece reads
+    about 1.45 times the size assumed whatever the crop's size), and a crop is
+    at least that ratio larger than a piece, so the size is taken that ratio
+    beyond the pieces' (``median^2 / assumed``). Otherwise, a size too large
+    leaves the isolated crops whole and merges the touching ones, so its
+    smaller instances are single crops well below it: when the
+    ``size_check_quantile`` of the extents is smaller than ``assumed`` by more
+    than a factor ``1 + size_tolerance``, the size of the smallest instances
+    is taken (the ``size_landing`` quantile). The median cannot see that under
+    severe masks, where merged masks inflate the larger extents as much as the
+    excess size does (at twice the size it read up to 1.13 of it, the lower
+    quartile 0.47 to 0.73). Pieces are checked first: their fragments read
+    small too.
     """
     if len(extents) == 0:
         return None
@@ -136,13 +137,26 @@ def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) 
     return None
 
 
-def damped_size(passes: Sequence[float], proposed: float | None) -> float | None:
-    """The next partition's diameter: ``proposed`` (:func:`corrected_size` of the last of ``passes``), or, when it
-    turns back from the previous correction (up then down, or down then up), the geometric mean of it and the
-    last size: the size is then bracketed, and each correction overshoots (pieces are corrected by their ratio
-    squared, merges land on the smallest instances)."""
-    if proposed is None or len(passes) < 2:
-        return proposed
-    last, before = passes[-1], passes[-2]
-    return float(np.sqrt(proposed * last)) if (proposed - last) * (last - before) < 0 else proposed
+def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | None) -> tuple[float | None, int]:
+    """The next partition's diameter (None: stop) and the index in ``passes`` of the partition to keep.
 
+    ``passes`` are the sizes partitioned so far, in order, ``counts`` their instance counts, and ``proposed``
+    is :func:`corrected_size` of the last one. A smaller size that raised the count by more than the square
+    of the shrink is refused (the size before it is kept): cut ``k`` times smaller, an instance holds at most
+    ``k^2`` crops by area, so more instances are pieces of crops (as when ``max_span`` is too short to hold a
+    crop together and pieces read as large as the size). A second landing in a row (down, then down again)
+    stops at the size before the first: isolated crops are whole after one landing. A correction that turns
+    back from the previous one (up then down, or down then up) is halved in log-size: the size is then
+    bracketed, and each correction overshoots (pieces are corrected by their ratio squared, merges land on
+    the smallest instances).
+    """
+    last = len(passes) - 1
+    if last >= 1:
+        before, now = passes[-2], passes[-1]
+        if now < before and counts[-1] > counts[-2] * (before / now) ** 2:
+            return None, last - 1
+        if proposed is not None and proposed < now < before and (last == 1 or passes[-3] >= before):
+            return None, last - 1
+        if proposed is not None and (proposed - now) * (now - before) < 0:
+            return float(np.sqrt(proposed * now)), last + 1
+    return proposed, last if proposed is None else last + 1
