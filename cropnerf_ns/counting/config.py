@@ -112,7 +112,8 @@ class CountingConfig:
     extend beyond their mask-equivalent diameter, severe masks shrink the estimate)."""
     size_passes: int = 3
     """Most partitions per count: from half or twice the true size one re-run settles it, a second one catches an
-    overshoot; the last partition is kept if none agrees."""
+    overshoot; the last partition is kept if none agrees (the one before a refused landing,
+    :func:`cropnerf_ns.counting.size.next_size`)."""
 
     # cropnerf+: partition and merge, in instance diameters d.
     min_points_fraction: float = 0.25
