@@ -7,10 +7,13 @@ subprocess has a timeout, so nothing hangs.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import time
@@ -67,7 +70,7 @@ def test_ns_viewer_serves_the_checkpoint_on_loopback_only(trained_cotton: Traine
     with log.open("w") as out:
         viewer = subprocess.Popen(
             [str(BIN / "ns-viewer"), "--load-config", str(trained_cotton.config)],
-            cwd=trained_cotton.workdir, stdout=out, stderr=subprocess.STDOUT, env=ENV,
+            cwd=trained_cotton.workdir, stdout=out, stderr=subprocess.STDOUT, env=ENV, start_new_session=True,
         )
     try:
         deadline = time.monotonic() + 180
@@ -82,12 +85,16 @@ def test_ns_viewer_serves_the_checkpoint_on_loopback_only(trained_cotton: Traine
             pass
         assert _listening_addresses(port) == {"127.0.0.1"}
     finally:
-        viewer.terminate()
+        # the whole session: SIGTERM skips the viewer's exit handlers, which would stop its data workers
+        os.killpg(viewer.pid, signal.SIGTERM)
         try:
             viewer.wait(timeout=30)
         except subprocess.TimeoutExpired:
-            viewer.kill()
+            os.killpg(viewer.pid, signal.SIGKILL)
             viewer.wait(timeout=30)
+        time.sleep(1)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(viewer.pid, signal.SIGKILL)  # a data worker that outlived the viewer
 
 
 def _listening_addresses(port: int) -> set[str]:
