@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 
 from cropnerf_ns.cli._output import write_text_atomic
 from cropnerf_ns.counting import TUNABLE, VARIANTS, CountingConfig, count_instances
+from cropnerf_ns.counting.config import FRACTIONS
 from cropnerf_ns.data import load_scene
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, SceneConfig, apply_mask_noise, generate_scene, read_points
@@ -262,8 +263,7 @@ def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
         value = getattr(default, name)
         for f in (0.7, 1.3):
             moved = type(value)(round(value * f)) if isinstance(value, int) else value * f
-            if name in ("size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support",
-                        "min_ownership", "min_seen_area"):
+            if name in FRACTIONS:
                 moved = min(moved, 1.0)
             configs.append((f"{name} x{f}", replace(default, **{name: moved}), None))
     return configs

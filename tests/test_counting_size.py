@@ -126,11 +126,12 @@ def test_a_partition_inconsistent_with_its_size_asks_for_another():
 def test_a_correction_that_turns_back_is_halved_and_none_multiplies_the_count():
     # cotton_61_severe at half the estimate: pieces lift the size to 1.125 of it (overshoot), whose smallest
     # instances then read 0.715; the size lies between the two, so the step back is halved (in log-size)
-    assert next_size([0.5, 1.125], [106, 16], 0.715) == (pytest.approx(np.sqrt(0.715 * 1.125)), 2)
-    assert next_size([2.0, 1.0], [10, 21], 1.5) == (pytest.approx(np.sqrt(1.5)), 2)
-    # same direction upwards, the first pass: as proposed; no correction: keep the last partition
-    assert next_size([0.5, 1.125], [106, 16], 1.4) == (1.4, 2)
-    assert next_size([1.0], [20], 0.5) == (0.5, 1)
+    assert next_size([0.5, 1.125], [106, 16], 0.715) == (pytest.approx(np.sqrt(0.715 * 1.125)), 1)
+    assert next_size([2.0, 1.0], [10, 21], 1.5) == (pytest.approx(np.sqrt(1.5)), 1)
+    # same direction upwards, the first pass: as proposed; no correction: keep the last partition (as when the
+    # passes run out)
+    assert next_size([0.5, 1.125], [106, 16], 1.4) == (1.4, 1)
+    assert next_size([1.0], [20], 0.5) == (0.5, 0)
     assert next_size([0.5, 1.125], [106, 16], None) == (None, 1)
     # twice the size landed on the isolated crops: the count may grow up to the square of the shrink
     assert next_size([2.0, 1.0], [10, 23], None) == (None, 1)
@@ -142,4 +143,4 @@ def test_a_correction_that_turns_back_is_halved_and_none_multiplies_the_count():
     assert next_size([1.0, 0.6], [20, 30], 0.4) == (None, 0)
     assert next_size([2.0, 1.0, 0.7], [10, 20, 25], 0.5) == (None, 1)
     # but a landing after a halved step back is no cascade
-    assert next_size([0.5, 1.125, 0.9], [106, 16, 20], 0.8) == (0.8, 3)
+    assert next_size([0.5, 1.125, 0.9], [106, 16, 20], 0.8) == (0.8, 2)

@@ -7,7 +7,6 @@ subprocess has a timeout, so nothing hangs.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -92,9 +91,6 @@ def test_ns_viewer_serves_the_checkpoint_on_loopback_only(trained_cotton: Traine
         except subprocess.TimeoutExpired:
             os.killpg(viewer.pid, signal.SIGKILL)
             viewer.wait(timeout=30)
-        time.sleep(1)
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(viewer.pid, signal.SIGKILL)  # a data worker that outlived the viewer
 
 
 def _listening_addresses(port: int) -> set[str]:

@@ -31,10 +31,11 @@ VARIANTS: tuple[str, ...] = get_args(Variant)
 PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 """The variants of the paper's ablation table; they use ``num_subclusters`` (K)."""
 
-_FRACTIONS = (
+FRACTIONS: tuple[str, ...] = (
     "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership",
     "min_seen_area",
 )
+"""Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
 _AT_LEAST_ONE = (
     "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes"
@@ -152,7 +153,7 @@ class CountingConfig:
                 ok, rule = value >= 1, ">= 1"
             elif f.name in _NON_NEGATIVE:
                 ok, rule = value >= 0, ">= 0"
-            elif f.name in _FRACTIONS:
+            elif f.name in FRACTIONS:
                 ok, rule = 0 <= value <= 1, "within 0-1"
             else:
                 ok, rule = value > 0, "> 0"

@@ -204,7 +204,6 @@ def count_instances(
     keep = 0
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
         partitions.append(_partition(cameras, masks, clouds, eps, diameter, config, report))
-        keep = len(partitions) - 1
         if diameter is None:
             break
         passes.append(diameter)
@@ -214,7 +213,6 @@ def count_instances(
         diameter, keep = next_size(passes, counts, proposed)
         if diameter is None:
             break
-        keep = min(keep, len(partitions) - 1)
     point_label, num_super, num_sub = partitions[keep]
     diameter = passes[keep] if passes else None
     labels = np.full(n_input, -1, dtype=np.int64)

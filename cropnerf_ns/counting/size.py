@@ -15,8 +15,8 @@ the instances it found (:func:`instance_extents`, :func:`corrected_size`), a
 cue the masks do not bias: cut with half the true diameter, every crop comes
 out in pieces whose extent is well above the size assumed; cut with twice
 it, the isolated crops stay whole, well below it. The count re-runs with the
-corrected size (at most ``size_passes`` partitions in all; :func:`damped_size`
-halves a correction that turns back).
+corrected size (at most ``size_passes`` partitions in all; :func:`next_size`
+halves a correction that turns back and refuses one that multiplies the count).
 """
 
 from __future__ import annotations
@@ -138,7 +138,8 @@ def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) 
 
 
 def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | None) -> tuple[float | None, int]:
-    """The next partition's diameter (None: stop) and the index in ``passes`` of the partition to keep.
+    """The next partition's diameter (None: stop) and the index in ``passes`` of the partition to keep if no
+    other follows.
 
     ``passes`` are the sizes partitioned so far, in order, ``counts`` their instance counts, and ``proposed``
     is :func:`corrected_size` of the last one. A smaller size that raised the count by more than the square
@@ -158,5 +159,5 @@ def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | 
         if proposed is not None and proposed < now < before and (last == 1 or passes[-3] >= before):
             return None, last - 1
         if proposed is not None and (proposed - now) * (now - before) < 0:
-            return float(np.sqrt(proposed * now)), last + 1
-    return proposed, last if proposed is None else last + 1
+            return float(np.sqrt(proposed * now)), last
+    return proposed, last
