@@ -11,8 +11,8 @@
 
 All three draw half of each batch's rays from around the masked crops
 (:class:`~cropnerf_ns.data.sampler.CropPixelSamplerConfig`; bolls cover about
-1-2% of a view, too few rays for the crop head when sampling uniformly), fit
-colour on every ray unweighted, read scenes with the ``cropnerf-data``
+1-2% of a view, too few rays for the crop head when sampling uniformly), with
+importance-weighted colour loss, read scenes with the ``cropnerf-data``
 dataparser and bind the viewer
 to 127.0.0.1, in ``ns-train`` and in ``ns-viewer`` (pass
 ``--viewer.websocket-host 0.0.0.0`` to serve it to the network); every value can

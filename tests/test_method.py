@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import re
@@ -212,12 +211,12 @@ def test_a_bad_mask_stops_at_load_with_one_line_naming_it(tmp_path: Path) -> Non
 # --- model ----------------------------------------------------------------------------------------
 
 
-def build_model(num_images: int = 2, **overrides):
+def build_model(num_images: int = 2):
     from nerfstudio.data.scene_box import SceneBox
 
     from cropnerf_ns.method_configs import METHODS
 
-    config = dataclasses.replace(METHODS["cropnerf-cpu"][0].pipeline.model, **overrides)
+    config = METHODS["cropnerf-cpu"][0].pipeline.model
     box = SceneBox(aabb=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
     return config.setup(scene_box=box, num_train_data=num_images, metadata={})
 
@@ -287,23 +286,19 @@ def test_only_crop_pixels_shape_the_density_and_by_the_configured_share() -> Non
     assert small_density == pytest.approx(0.02 * density, rel=1e-3)
 
 
-def test_the_colour_loss_is_weighted_by_the_samplers_importance_weights_only_when_asked() -> None:
+def test_the_colour_loss_is_weighted_by_the_samplers_importance_weights() -> None:
+    torch.manual_seed(0)
+    model = build_model()
+    model.train()
+    outputs = model(ray_bundle())
     batch = {"image": torch.rand(64, 3), "crop_mask": torch.zeros(64, 1, dtype=torch.uint8)}
+    plain = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))["rgb_loss"]
     ones = {**batch, RAY_WEIGHT: torch.ones(64, 1)}
+    assert float(model.get_loss_dict(outputs, ones, model.get_metrics_dict(outputs, ones))["rgb_loss"]) == pytest.approx(float(plain))
     only_first = {**batch, RAY_WEIGHT: torch.cat([torch.ones(1, 1), torch.zeros(63, 1)])}
-    for weighted in (True, False):
-        torch.manual_seed(0)
-        model = build_model(**({"importance_weighted_rgb": True} if weighted else {}))
-        model.train()
-        outputs = model(ray_bundle())
-
-        def rgb_loss(b: dict) -> float:
-            return float(model.get_loss_dict(outputs, b, model.get_metrics_dict(outputs, b))["rgb_loss"])
-
-        plain = rgb_loss(batch)
-        assert rgb_loss(ones) == pytest.approx(plain)
-        expected = float(((outputs["rgb"][0] - batch["image"][0]) ** 2).mean()) if weighted else plain
-        assert rgb_loss(only_first) == pytest.approx(expected, rel=1e-4)
+    weighted = model.get_loss_dict(outputs, only_first, model.get_metrics_dict(outputs, only_first))["rgb_loss"]
+    expected = float(((outputs["rgb"][0] - batch["image"][0]) ** 2).mean())
+    assert float(weighted) == pytest.approx(expected, rel=1e-4)
 
 
 def test_lpips_is_built_only_from_weights_on_disk_and_stays_out_of_checkpoints(tmp_path: Path, monkeypatch, capsys) -> None:

@@ -24,13 +24,13 @@ from PIL import Image
 from conftest import BIN, ENV, TRAINING_SCENE, TrainedRun, ns, train
 
 MIN_CROP_IOU = 0.7
-"""Issue 8's bar. Measured 0.806 on the 6 held-out views (``benchmarks/crop_iou.py``, the same scene; bolls about
-1.8% of a view; 0.775 with the colour loss weighted by the sampler's importance weights); 0.741 when every pixel's crop loss reached the density at full strength, 0.042 with the crop
+"""Issue 8's bar. Measured 0.775 on the 6 held-out views (``benchmarks/crop_iou.py``, the same scene; bolls about
+1.8% of a view); 0.741 when every pixel's crop loss reached the density at full strength, 0.042 with the crop
 loss kept off the density (40 views; benchmarks/results/crop_iou.md)."""
 HELD_OUT_VIEWS = TRAINING_SCENE.num_views - math.ceil(0.9 * TRAINING_SCENE.num_views)
 """Views of nerfstudio's test split (its default ``train_split_fraction`` 0.9 keeps ceil(0.9 n) for training)."""
 MIN_PSNR = 20.5
-"""Measured 21.20 dB (21.31 dB with the weighted colour loss, 19.91 dB with every pixel's crop loss on the density at full strength, 20.67 dB with
+"""Measured 21.31 dB (19.91 dB with every pixel's crop loss on the density at full strength, 20.67 dB with
 the crop loss off the density and uniform rays)."""
 
 

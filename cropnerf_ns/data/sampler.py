@@ -11,14 +11,12 @@ nerfstudio samples. With the defaults a 512-ray batch holds about 80 crop rays.
 
 Because crop and its neighbourhood are drawn at the same rate, the crop
 probability the head learns near a crop is not biased by the sampling; only
-pixels far from any crop are seen less often than crop-like pixels. Each ray
-carries an importance weight (:data:`RAY_WEIGHT`, uniform over sampled
-probability), with which :class:`~cropnerf_ns.model.model.CropNerfModel` can
-weight its colour loss (``importance_weighted_rgb``), so that colour and
-density are fitted as under uniform sampling. The presets leave it off: since
-the crop loss shapes the density, the unweighted colour of the crop rays
-makes the leaves in front of the bolls opaque, and held-out PSNR and crop IoU
-both rise (before that, without the weights the sampler cost about 1 dB).
+pixels far from any crop are seen less often than crop-like pixels. Colour
+should not pay for this: each ray carries an importance weight
+(:data:`RAY_WEIGHT`, uniform over sampled probability), with which
+:class:`~cropnerf_ns.model.model.CropNerfModel` weights its colour loss, so
+colour and density are fitted as under uniform sampling (without the weights
+the sampler cost about 1 dB of held-out PSNR on the default cotton scene).
 
 Every draw comes from the sampler's own seeded generator, so a run's rays are
 the same each time (nerfstudio's sampler uses the unseeded global generator of

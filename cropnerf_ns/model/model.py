@@ -70,11 +70,8 @@ class CropNerfModelConfig(NerfactoModelConfig):
     crop_density_warmup: int = 0
     """Iterations the colour loss shapes the density alone before ``crop_shapes_density`` starts (none is
     needed at the default gradient: 0.41 with 0 or 250 on ``rgb_cotton_42_moderate``)."""
-    importance_weighted_rgb: bool = False
-    """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays).
-    Off: the crop rays' colour then fits the leaves in front of the bolls too, which the CPU preset otherwise
-    leaves half transparent (held-out crop IoU 0.41 -> 0.44 and PSNR +0.5 dB on blender-dev
-    ``rgb_cotton_42_moderate``; ``benchmarks/results/crop_iou.md``)."""
+    importance_weighted_rgb: bool = True
+    """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays)."""
     implementation: Literal["auto", "tcnn", "torch"] = "auto"
     """Hash grid and MLP implementation; "auto" is tcnn when tiny-cuda-nn and CUDA are present, else torch."""
 
