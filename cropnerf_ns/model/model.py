@@ -71,7 +71,10 @@ class CropNerfModelConfig(NerfactoModelConfig):
     """Iterations the colour loss shapes the density alone before ``crop_shapes_density`` starts (none is
     needed at the default gradient: 0.41 with 0 or 250 on ``rgb_cotton_42_moderate``)."""
     importance_weighted_rgb: bool = True
-    """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays)."""
+    """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays).
+    Unweighted, held-out crop IoU was higher (0.44 against 0.41 on blender-dev ``rgb_cotton_42_moderate``, 0.81
+    against 0.78 on the default scene) but the counts from the NeRF clouds were worse on two cotton scenes of
+    three (``benchmarks/results/crop_iou.md``, 2026-12-17), so the count keeps the weights."""
     implementation: Literal["auto", "tcnn", "torch"] = "auto"
     """Hash grid and MLP implementation; "auto" is tcnn when tiny-cuda-nn and CUDA are present, else torch."""
 
