@@ -73,8 +73,8 @@ class CropNerfModelConfig(NerfactoModelConfig):
     importance_weighted_rgb: bool = True
     """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays).
     Unweighted, held-out crop IoU was higher (0.44 against 0.41 on blender-dev ``rgb_cotton_42_moderate``, 0.81
-    against 0.78 on the default scene) but the counts from the NeRF clouds were worse on two cotton scenes of
-    three (``benchmarks/results/crop_iou.md``, 2026-12-17), so the count keeps the weights."""
+    against 0.78 on the default scene) but the counts from the NeRF clouds were worse on both cotton scenes
+    measured, better on the apple plant (``benchmarks/results/crop_iou.md``, 2026-12-17), so the weights stay."""
     implementation: Literal["auto", "tcnn", "torch"] = "auto"
     """Hash grid and MLP implementation; "auto" is tcnn when tiny-cuda-nn and CUDA are present, else torch."""
 
