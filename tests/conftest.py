@@ -1,10 +1,18 @@
-"""Shared fixtures: small generated scenes (session-scoped, a few seconds each) and one trained cotton model."""
+"""Shared fixtures: small generated scenes (session-scoped, a few seconds each) and one trained cotton model.
+
+The trained model is the suite's longest stretch, so it trains in the background from the session's first
+test on, while the other tests run, and the tests that need it run last (:func:`pytest_collection_modifyitems`).
+``.ci/run`` runs the tests in two processes (pytest-xdist, ``--dist loadgroup``); the first process trains,
+into a folder both share, and both wait for it.
+"""
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import NamedTuple
@@ -47,21 +55,79 @@ def ns(*args: str, cwd: Path, timeout: float) -> subprocess.CompletedProcess:
     return result
 
 
-def train(scene: Path, workdir: Path, iterations: int) -> Path:
-    """Train the CPU preset on ``scene`` from ``workdir``; the run's config.yml relative to ``workdir``.
+TRAINING_TIMEOUT = 1500.0
+"""Seconds a CPU training may take (1000 iterations took 4 to 11 minutes on 2 shared cores)."""
+
+
+def train_command(scene: Path, workdir: Path, iterations: int) -> tuple[list[str], Path]:
+    """``ns-train cropnerf-cpu`` on ``scene`` run from ``workdir``, and the run's config.yml relative to ``workdir``.
 
     A scene inside ``workdir`` is named by its relative path, so config.yml stores it relative, as it does
     for a user who trains from the folder above the scene.
     """
     data = scene.relative_to(workdir) if scene.is_relative_to(workdir) else scene
-    ns(
-        "ns-train", "cropnerf-cpu", "--data", str(data), "--vis", "tensorboard", "--output-dir", "outputs",
+    command = [
+        str(BIN / "ns-train"), "cropnerf-cpu", "--data", str(data), "--vis", "tensorboard", "--output-dir", "outputs",
         "--timestamp", "run", "--max-num-iterations", str(iterations), "--machine.seed", "0",
-        cwd=workdir, timeout=1200,
-    )  # fmt: skip
-    config = Path("outputs") / scene.name / "cropnerf-cpu" / "run" / "config.yml"
+    ]  # fmt: skip
+    return command, Path("outputs") / scene.name / "cropnerf-cpu" / "run" / "config.yml"
+
+
+def train(scene: Path, workdir: Path, iterations: int) -> Path:
+    """Train the CPU preset on ``scene`` from ``workdir`` (in the foreground); config.yml relative to ``workdir``."""
+    command, config = train_command(scene, workdir, iterations)
+    ns(*[Path(command[0]).name, *command[1:]], cwd=workdir, timeout=TRAINING_TIMEOUT)
     assert (workdir / config).is_file()
     return config
+
+
+TRAINED = "trained_cotton"
+"""Name of the fixture of the trained model (and of its folder under the session's shared temporary folder)."""
+
+
+def _needs_model(item: pytest.Item) -> bool:
+    return TRAINED in getattr(item, "fixturenames", ())
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The tests that need the trained model last (order otherwise kept), and their xdist groups: a test's own
+    ``xdist_group`` mark (tests that share a module fixture), else each test that needs the model alone (they
+    spread over the processes once it is trained), else one group per module (its module fixtures built once)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid if _needs_model(item) else item.nodeid.split("::")[0]))
+    items.sort(key=_needs_model)
+
+
+def _shared_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """This session's temporary folder common to all xdist processes (each process has its own below it)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _background_training(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """Start training :data:`TRAINING_SCENE` at the session's first test, if any test needs it (first process only).
+
+    The run's exit status goes to ``status`` beside it when it ends. At the end of the session the training
+    is waited for (other processes may still need it), or stopped at once when the session was interrupted.
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0" or not any(map(_needs_model, request.session.items)):
+        yield
+        return
+    workdir = _shared_folder(tmp_path_factory) / TRAINED
+    workdir.mkdir()
+    generate_scene(workdir / "cotton", TRAINING_SCENE)
+    command, _ = train_command(workdir / "cotton", workdir, TRAINING_ITERATIONS)
+    script = f'{subprocess.list2cmdline(command)} > train.log 2>&1; echo $? > status.tmp && mv status.tmp status'
+    process = subprocess.Popen(["bash", "-c", script], cwd=workdir, env=ENV, start_new_session=True)
+    yield
+    interrupted = request.session.shouldfail or request.session.shouldstop
+    try:
+        process.wait(timeout=5 if interrupted else TRAINING_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
 
 
 @pytest.fixture(scope="session")
@@ -82,11 +148,20 @@ def noisy_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def trained_cotton(tmp_path_factory: pytest.TempPathFactory) -> TrainedRun:
-    """``cropnerf-cpu`` trained once per session on :data:`TRAINING_SCENE` (exact masks, ground truth in the scene).
+    """``cropnerf-cpu`` trained once per session on :data:`TRAINING_SCENE` (exact masks, ground truth in the scene),
+    by :func:`_background_training`; waits for it.
 
     Treat it as read-only: every test that needs a trained cotton model shares it.
     """
-    workdir = tmp_path_factory.mktemp("trained_cotton")
-    scene = workdir / "cotton"
-    generate_scene(scene, TRAINING_SCENE)
-    return TrainedRun(workdir=workdir, config=train(scene, workdir, TRAINING_ITERATIONS), scene=scene)
+    workdir = _shared_folder(tmp_path_factory) / TRAINED
+    status = workdir / "status"
+    deadline = time.monotonic() + TRAINING_TIMEOUT
+    while not status.is_file() and time.monotonic() < deadline:
+        time.sleep(2)
+    log = workdir / "train.log"
+    assert status.is_file(), f"the training did not finish in {TRAINING_TIMEOUT:.0f} s (log: {log})"
+    tail = log.read_text(errors="replace")[-3000:]
+    assert status.read_text().strip() == "0", f"ns-train cropnerf-cpu failed:\n{tail}"
+    _, config = train_command(workdir / "cotton", workdir, TRAINING_ITERATIONS)
+    assert (workdir / config).is_file(), f"no {config} after training:\n{tail}"
+    return TrainedRun(workdir=workdir, config=config, scene=workdir / "cotton")

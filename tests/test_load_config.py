@@ -28,6 +28,10 @@ MIN_F1 = 0.8
 """Centroid F1 (Hungarian matching within one radius of a true centre): the issue's bar."""
 
 
+ONE_COUNT = pytest.mark.xdist_group("tests/test_load_config.py::counted")
+"""The tests that read the module's one count (``counted``) run in one process, so it is made once."""
+
+
 def _cropcount(*args: str, cwd: Path, timeout: float = 1200) -> subprocess.CompletedProcess:
     return subprocess.run([str(BIN / "ns-cropcount"), *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout, env=ENV)
@@ -42,6 +46,7 @@ def counted(trained_cotton: TrainedRun, tmp_path_factory: pytest.TempPathFactory
     return done, elsewhere / "count"
 
 
+@ONE_COUNT
 def test_the_trained_model_counts_the_true_crops_in_the_transforms_json_frame(counted, trained_cotton) -> None:
     done, out = counted
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -59,6 +64,7 @@ def test_the_trained_model_counts_the_true_crops_in_the_transforms_json_frame(co
     assert f1 >= MIN_F1
 
 
+@ONE_COUNT
 def test_the_clouds_are_on_the_plant_with_colour_and_crop_probability(counted, trained_cotton) -> None:
     done, out = counted
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]

@@ -1,8 +1,9 @@
 """End to end: ``cropnerf-cpu`` trained on a small cotton plant, then nerfstudio's own tools on the checkpoint.
 
 The session's one training run (``trained_cotton`` in conftest.py, a few
-minutes on 2 CPU cores) serves every test here and is never written to; each
-subprocess has a timeout, so nothing hangs.
+minutes on 2 CPU cores, made in the background while other tests run) serves
+every test here but the last (a 30-iteration run of its own) and is never
+written to; each subprocess has a timeout, so nothing hangs.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from PIL import Image
 
 from conftest import BIN, ENV, TRAINING_SCENE, TrainedRun, ns, train
+from cropnerf_ns.synthetic import generate_scene
 
 MIN_CROP_IOU = 0.7
 """Issue 8's bar. Measured 0.775 on the 6 held-out views (``benchmarks/crop_iou.py``, the same scene; bolls about
@@ -104,8 +106,9 @@ def _listening_addresses(port: int) -> set[str]:
     return addresses
 
 
-def test_a_scene_with_a_third_of_its_views_unmasked_trains(trained_cotton: TrainedRun, tmp_path: Path) -> None:
-    sparse = shutil.copytree(trained_cotton.scene, tmp_path / "sparse")
+def test_a_scene_with_a_third_of_its_views_unmasked_trains(tmp_path: Path) -> None:
+    sparse = tmp_path / "sparse"
+    generate_scene(sparse, TRAINING_SCENE)
     masks = sorted((sparse / "instances").glob("*.png"))
     for mask in masks[::3]:
         mask.unlink()
