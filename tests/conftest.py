@@ -2,7 +2,7 @@
 
 The trained model is the suite's longest stretch, so it trains in the background from the session's first
 test on, while the other tests run, and the tests that need it run last (:func:`pytest_collection_modifyitems`).
-``.ci/run`` runs the tests in two processes (pytest-xdist, ``--dist loadgroup``); the first process trains,
+``.ci/run`` runs the tests in two processes (pytest-xdist, ``--dist loadgroup``); the first to start trains,
 into a folder both share, and both wait for it.
 """
 
@@ -106,28 +106,52 @@ def _shared_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _background_training(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
-    """Start training :data:`TRAINING_SCENE` at the session's first test, if any test needs it (first process only).
+def _background_training(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Start training :data:`TRAINING_SCENE` in the background at a process's first test, if a selected test needs
+    it; the first process to create the shared folder does it, the others find it there.
 
-    The run's exit status goes to ``status`` beside it when it ends. At the end of the session the training
-    is waited for (other processes may still need it), or stopped at once when the session was interrupted.
+    The run (under ``timeout``, so it cannot outlive :data:`TRAINING_TIMEOUT`) writes its exit status to
+    ``status`` when it ends; its process group goes to ``pgid``. :func:`pytest_sessionfinish` stops it if the
+    session ends first (an interrupt); a failure to start it is written to ``status`` too.
     """
-    if os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0" or not any(map(_needs_model, request.session.items)):
-        yield
+    if not any(map(_needs_model, request.session.items)):
         return
     workdir = _shared_folder(tmp_path_factory) / TRAINED
-    workdir.mkdir()
-    generate_scene(workdir / "cotton", TRAINING_SCENE)
-    command, _ = train_command(workdir / "cotton", workdir, TRAINING_ITERATIONS)
-    script = f'{subprocess.list2cmdline(command)} > train.log 2>&1; echo $? > status.tmp && mv status.tmp status'
-    process = subprocess.Popen(["bash", "-c", script], cwd=workdir, env=ENV, start_new_session=True)
-    yield
-    interrupted = request.session.shouldfail or request.session.shouldstop
     try:
-        process.wait(timeout=5 if interrupted else TRAINING_TIMEOUT)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
+        workdir.mkdir()
+    except FileExistsError:
+        return
+    try:
+        generate_scene(workdir / "cotton", TRAINING_SCENE)
+        command, _ = train_command(workdir / "cotton", workdir, TRAINING_ITERATIONS)
+        run = subprocess.list2cmdline(["timeout", "--foreground", "-k", "30", str(int(TRAINING_TIMEOUT)), *command])
+        script = f"{run} > train.log 2>&1; echo $? > status.tmp && mv status.tmp status"
+        process = subprocess.Popen(["bash", "-c", script], cwd=workdir, env=ENV, start_new_session=True)
+        _write_atomic(workdir / "pgid", str(process.pid))
+    except BaseException as error:
+        _write_atomic(workdir / "status", f"could not start the training: {error!r}")
+        raise
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.with_suffix(".tmp").write_text(text)
+    path.with_suffix(".tmp").replace(path)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """In the process that ends the session (xdist's controller, after its workers, or the only process): stop a
+    training still running, so that nothing outlives the suite."""
+    factory = getattr(session.config, "_tmp_path_factory", None)
+    if hasattr(session.config, "workerinput") or factory is None:
+        return
+    workdir = factory.getbasetemp() / TRAINED
+    pgid, status = workdir / "pgid", workdir / "status"
+    if pgid.is_file() and not status.is_file():
+        try:
+            os.killpg(int(pgid.read_text()), signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        _write_atomic(status, "stopped at the end of the session")
 
 
 @pytest.fixture(scope="session")
@@ -154,14 +178,17 @@ def trained_cotton(tmp_path_factory: pytest.TempPathFactory) -> TrainedRun:
     Treat it as read-only: every test that needs a trained cotton model shares it.
     """
     workdir = _shared_folder(tmp_path_factory) / TRAINED
-    status = workdir / "status"
-    deadline = time.monotonic() + TRAINING_TIMEOUT
-    while not status.is_file() and time.monotonic() < deadline:
+    status, pgid = workdir / "status", workdir / "pgid"
+    waiting_since = time.time()
+    while not status.is_file():
+        # the run has TRAINING_TIMEOUT (then ``timeout`` writes its status); starting it takes seconds
+        started = pgid.stat().st_mtime if pgid.is_file() else None
+        limit = started + TRAINING_TIMEOUT + 60 if started is not None else waiting_since + 300
+        assert time.time() < limit, f"the background training left no exit status in {workdir}"
         time.sleep(2)
     log = workdir / "train.log"
-    assert status.is_file(), f"the training did not finish in {TRAINING_TIMEOUT:.0f} s (log: {log})"
-    tail = log.read_text(errors="replace")[-3000:]
-    assert status.read_text().strip() == "0", f"ns-train cropnerf-cpu failed:\n{tail}"
+    tail = log.read_text(errors="replace")[-3000:] if log.is_file() else ""
+    assert status.read_text().strip() == "0", f"ns-train cropnerf-cpu: {status.read_text().strip()}\n{tail}"
     _, config = train_command(workdir / "cotton", workdir, TRAINING_ITERATIONS)
     assert (workdir / config).is_file(), f"no {config} after training:\n{tail}"
     return TrainedRun(workdir=workdir, config=config, scene=workdir / "cotton")
