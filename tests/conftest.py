@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import pytest
 
+from cropnerf_ns.cli._output import write_text_atomic
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
 
 SMALL_SCENE = SceneConfig(num_views=30, width=320, height=240, seed=0)
@@ -60,14 +61,15 @@ TRAINING_TIMEOUT = 1500.0
 
 
 def train_command(scene: Path, workdir: Path, iterations: int) -> tuple[list[str], Path]:
-    """``ns-train cropnerf-cpu`` on ``scene`` run from ``workdir``, and the run's config.yml relative to ``workdir``.
+    """``ns-train cropnerf-cpu`` on ``scene`` run from ``workdir`` (for :func:`ns`), and the run's config.yml
+    relative to ``workdir``.
 
     A scene inside ``workdir`` is named by its relative path, so config.yml stores it relative, as it does
     for a user who trains from the folder above the scene.
     """
     data = scene.relative_to(workdir) if scene.is_relative_to(workdir) else scene
     command = [
-        str(BIN / "ns-train"), "cropnerf-cpu", "--data", str(data), "--vis", "tensorboard", "--output-dir", "outputs",
+        "ns-train", "cropnerf-cpu", "--data", str(data), "--vis", "tensorboard", "--output-dir", "outputs",
         "--timestamp", "run", "--max-num-iterations", str(iterations), "--machine.seed", "0",
     ]  # fmt: skip
     return command, Path("outputs") / scene.name / "cropnerf-cpu" / "run" / "config.yml"
@@ -76,7 +78,7 @@ def train_command(scene: Path, workdir: Path, iterations: int) -> tuple[list[str
 def train(scene: Path, workdir: Path, iterations: int) -> Path:
     """Train the CPU preset on ``scene`` from ``workdir`` (in the foreground); config.yml relative to ``workdir``."""
     command, config = train_command(scene, workdir, iterations)
-    ns(*[Path(command[0]).name, *command[1:]], cwd=workdir, timeout=TRAINING_TIMEOUT)
+    ns(*command, cwd=workdir, timeout=TRAINING_TIMEOUT)
     assert (workdir / config).is_file()
     return config
 
@@ -124,18 +126,14 @@ def _background_training(request: pytest.FixtureRequest, tmp_path_factory: pytes
     try:
         generate_scene(workdir / "cotton", TRAINING_SCENE)
         command, _ = train_command(workdir / "cotton", workdir, TRAINING_ITERATIONS)
-        run = subprocess.list2cmdline(["timeout", "--foreground", "-k", "30", str(int(TRAINING_TIMEOUT)), *command])
+        limit = ["timeout", "--foreground", "-k", "30", str(int(TRAINING_TIMEOUT))]
+        run = subprocess.list2cmdline([*limit, str(BIN / command[0]), *command[1:]])
         script = f"{run} > train.log 2>&1; echo $? > status.tmp && mv status.tmp status"
         process = subprocess.Popen(["bash", "-c", script], cwd=workdir, env=ENV, start_new_session=True)
-        _write_atomic(workdir / "pgid", str(process.pid))
+        write_text_atomic(workdir / "pgid", str(process.pid))
     except BaseException as error:
-        _write_atomic(workdir / "status", f"could not start the training: {error!r}")
+        write_text_atomic(workdir / "status", f"could not start the training: {error!r}")
         raise
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.with_suffix(".tmp").write_text(text)
-    path.with_suffix(".tmp").replace(path)
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
@@ -144,14 +142,14 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
     factory = getattr(session.config, "_tmp_path_factory", None)
     if hasattr(session.config, "workerinput") or factory is None:
         return
-    workdir = factory.getbasetemp() / TRAINED
+    workdir = _shared_folder(factory) / TRAINED
     pgid, status = workdir / "pgid", workdir / "status"
     if pgid.is_file() and not status.is_file():
         try:
             os.killpg(int(pgid.read_text()), signal.SIGKILL)
         except ProcessLookupError:
             pass
-        _write_atomic(status, "stopped at the end of the session")
+        write_text_atomic(status, "stopped at the end of the session")
 
 
 @pytest.fixture(scope="session")
