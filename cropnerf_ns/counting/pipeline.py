@@ -8,7 +8,7 @@ between the subclusters of a supercluster; a partition of that signed graph;
 the count is the number of communities over all superclusters.
 
 The paper variants (``baseline`` ... ``full``) split each supercluster into K
-k-means subclusters. ``cropnerf+`` (the default) changes five things, each
+k-means subclusters. ``cropnerf+`` (the default) changes six things, each
 scale-free and with no per-crop parameter:
 
 1. *Instance size from the data*: the diameter ``d`` of a crop is estimated
@@ -42,6 +42,11 @@ scale-free and with no per-crop parameter:
    an instance (a subcluster across a contact, rim points with a neighbour's
    label) never do, and join their most affine neighbour
    (:mod:`cropnerf_ns.counting.refine`).
+6. *Shape*: an instance long, elongated and narrow in its middle, as two
+   touching crops are and no single crop is, is cut there
+   (:mod:`cropnerf_ns.counting.shape`); the pieces of a cut that own no mask
+   region join their neighbour as in step 5. The span limit of step 3 moves
+   with the size estimate; the shape does not.
 
 Every value that can change a count is a field of :class:`CountingConfig`.
 """
@@ -70,7 +75,8 @@ from cropnerf_ns.counting.partition import (
     superclusters,
     voxel_subclusters,
 )
-from cropnerf_ns.counting.refine import resolve_fragments
+from cropnerf_ns.counting.refine import attach_unowned, resolve_fragments
+from cropnerf_ns.counting.shape import split_elongated
 from cropnerf_ns.counting.size import (
     corrected_size,
     estimate_diameter,
@@ -200,20 +206,20 @@ def count_instances(
         )
     passes: list[float] = []
     counts: list[int] = []
-    partitions: list[tuple[np.ndarray, int, int]] = []
+    partitions: list[tuple[np.ndarray, np.ndarray, int, int]] = []
     keep = 0
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
         partitions.append(_partition(cameras, masks, clouds, eps, diameter, config, report))
         if diameter is None:
             break
         passes.append(diameter)
-        labels_now = partitions[-1][0]
+        labels_now = partitions[-1][0]  # before the cuts of step 6: they answer a size too large themselves
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
         proposed = corrected_size(diameter, instance_extents(points, labels_now), config)
         diameter, keep = next_size(passes, counts, proposed)
         if diameter is None:
             break
-    point_label, num_super, num_sub = partitions[keep]
+    _, point_label, num_super, num_sub = partitions[keep]
     diameter = passes[keep] if passes else None
     labels = np.full(n_input, -1, dtype=np.int64)
     labels[kept] = point_label
@@ -238,8 +244,9 @@ def count_instances(
 def _partition(
     cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, eps: float, diameter: float | None,
     config: CountingConfig, report: Progress,
-) -> tuple[np.ndarray, int, int]:
-    """Instance per point of ``clouds.crop`` (-1 = dropped), superclusters and subclusters, for one diameter.
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Instance per point of ``clouds.crop`` (-1 = dropped) before and after cropnerf+'s cuts of two-crop shapes
+    (:mod:`cropnerf_ns.counting.shape`), superclusters and subclusters, for one diameter.
 
     ``clouds.subcluster`` holds the DBSCAN superclusters; cropnerf+ regroups them
     and cuts subclusters of ``subcluster_size * diameter``, the paper variants
@@ -266,16 +273,23 @@ def _partition(
 
     centroids = _subcluster_centroids(points, sub, num_sub)
     community = np.full(num_sub, -1, dtype=np.int64)
-    next_id = 0
+    cut = community.copy()
+    next_id = next_cut = 0
     for g in range(num_super):
         members = np.flatnonzero(sub_group == g)
         local, affinity = _merge(evidence, members, centroids[members], diameter, config)
+        pieces = local
         if config.variant == "cropnerf+":
             local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, config)
+            pieces = split_elongated(local, centroids[members], config.split_span * diameter, config)
+            pieces = attach_unowned(pieces, members, evidence, affinity, centroids[members], diameter, config)
         keep = local >= 0
         community[members[keep]] = local[keep] + next_id
         next_id += int(local.max(initial=-1)) + 1
-    return community[sub], num_super, num_sub
+        keep = pieces >= 0
+        cut[members[keep]] = pieces[keep] + next_cut
+        next_cut += int(pieces.max(initial=-1)) + 1
+    return community[sub], cut[sub], num_super, num_sub
 
 
 def check_points(points: np.ndarray, name: str) -> np.ndarray:

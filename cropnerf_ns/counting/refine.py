@@ -54,7 +54,7 @@ def resolve_fragments(
         alive[b] = False
     drop = ~alive | ~seen
     local = compact_communities(np.where(drop[local], -1, local))
-    return _attach_unowned(local, members, evidence, affinity, centroids, diameter, config)
+    return attach_unowned(local, members, evidence, affinity, centroids, diameter, config)
 
 
 def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.ndarray:
@@ -65,7 +65,7 @@ def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.
     return ufunc.reduceat(rows[:, order], starts, axis=1)
 
 
-def _attach_unowned(
+def attach_unowned(
     local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
     diameter: float, config: CountingConfig,
 ) -> np.ndarray:
