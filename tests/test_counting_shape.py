@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from counting_scenes import ring_cameras, render_mask, sphere_points
 from cropnerf_ns.counting import CountingConfig, count_instances
 from cropnerf_ns.counting.partition import point_spacing, voxel_subclusters
-from cropnerf_ns.counting.shape import elongation, split_elongated
+from cropnerf_ns.counting.shape import elongation, split_elongated, waist
 
 SPACING = 0.003
 RADIUS = 0.03
@@ -26,8 +27,9 @@ def _sphere(center, stretch=(1.0, 1.0, 1.0), seed=0) -> np.ndarray:
 
 
 def _cut(groups: list[np.ndarray], assumed: float) -> tuple[np.ndarray, list[np.ndarray]]:
-    """All groups' centroids in one community, cut with the default config at ``assumed`` diameter."""
-    cents = [_centroids(g) for g in groups]
+    """All groups' centroids (subclusters cut at ``assumed``, as the partition cuts them) in one community, cut
+    with the default config at ``assumed`` diameter."""
+    cents = [_centroids(g, assumed) for g in groups]
     config = CountingConfig()
     local = split_elongated(np.zeros(sum(map(len, cents)), dtype=np.int64), np.concatenate(cents),
                             config.split_span * assumed, config)
@@ -47,7 +49,7 @@ def test_two_touching_crops_are_cut_apart_at_a_size_too_large():
     assert local.max() == 1
     for part in per_crop:
         assert np.bincount(part).max() >= 0.9 * len(part)
-    assert per_crop[0][0] != per_crop[1][0]
+    assert np.bincount(per_crop[0]).argmax() != np.bincount(per_crop[1]).argmax()
 
 
 def test_single_crops_round_or_pear_shaped_stay_whole():
@@ -59,15 +61,39 @@ def test_single_crops_round_or_pear_shaped_stay_whole():
         assert local.max() == 0, stretch
 
 
-def test_a_pair_shorter_than_split_span_stays_whole_and_dropped_subclusters_stay_dropped():
-    # at twice the size a touching pair spans under split_span d: left to the size check
-    local, _ = _cut([_sphere((0, 0, 0)), _sphere((D, 0, 0), seed=1)], 2.0 * D)
-    assert local.max() == 0
+def test_a_pair_spanning_less_than_split_span_stays_whole_and_dropped_subclusters_stay_dropped():
     cents = np.concatenate([_centroids(_sphere((0, 0, 0))), _centroids(_sphere((D, 0, 0), seed=1))])
-    local = np.zeros(len(cents), dtype=np.int64)
+    span = np.linalg.norm(cents[:, None] - cents[None], axis=2).max()
+    config = CountingConfig()
+    whole = np.zeros(len(cents), dtype=np.int64)
+    assert split_elongated(whole, cents, 1.01 * span, config).max() == 0
+    assert split_elongated(whole, cents, 0.99 * span, config).max() == 1
+    local = whole.copy()
     local[:3] = -1
-    out = split_elongated(local, cents, 1.4 * D, CountingConfig())
+    out = split_elongated(local, cents, 0.99 * span, config)
     assert (out[:3] == -1).all() and out[3:].min() >= 0
+
+
+def test_waist_of_a_pair_a_single_crop_and_a_gap():
+    def ratio(points: np.ndarray) -> float:
+        centred = points - points.mean(axis=0)
+        t = centred[:, 0]
+        radius = np.linalg.norm(centred[:, 1:], axis=1)
+        return waist(t, radius, t > 0, CountingConfig().waist_band)
+
+    pair = np.concatenate([_sphere((-RADIUS, 0, 0)), _sphere((RADIUS, 0, 0), seed=1)])
+    limit = CountingConfig().max_waist
+    assert ratio(pair) < 0.9 * limit
+    assert ratio(_sphere((0, 0, 0), (1.5, 1.0, 1.0))) > 1.1 * limit
+    apart = np.concatenate([_sphere((-2 * D, 0, 0)), _sphere((2 * D, 0, 0), seed=1)])
+    assert ratio(apart) == 0.0
+
+
+def test_waist_band_and_the_cut_parameters_are_validated():
+    with pytest.raises(ValueError, match="waist_band must be > 0"):
+        CountingConfig(waist_band=0)
+    with pytest.raises(ValueError, match="max_elongation must be > 0"):
+        CountingConfig(max_elongation=-1)
 
 
 def test_count_two_touching_crops_whose_masks_always_merge_with_a_size_too_large():

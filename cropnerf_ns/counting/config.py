@@ -33,7 +33,7 @@ PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 
 FRACTIONS: tuple[str, ...] = (
     "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership",
-    "min_seen_area", "waist_band",
+    "min_seen_area",
 )
 """Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
@@ -136,7 +136,8 @@ class CountingConfig:
     split_span: float = 1.0
     """An instance whose subcluster centroids span more than this many d may be two crops (touching pairs span
     1.5 to 2.3 true diameters on blender-dev, single crops 0.7 to 1.34; a size 1.4 times too large reads a pair
-    at 1.07 to 1.64 d, under ``max_span``): it is cut when it is also elongated (``max_elongation``)."""
+    at 1.07 to 1.64 d, under ``max_span``): it is cut when it is also elongated (``max_elongation``). At
+    ``max_span`` or above no instance is long enough: the cuts are off."""
     max_elongation: float = 1.7
     """... beyond this ratio of its centroids' two largest principal extents (sqrt of the variances): single
     crops read at most 1.16 (round) and 1.56 (pears, 95th percentile) on blender-dev, touching pairs 1.58 to
@@ -148,8 +149,8 @@ class CountingConfig:
     widest in its middle. Single crops read 1.11 to 1.33 on blender-dev, touching pairs 0.68 to 1.11 (5th to
     95th percentiles)."""
     waist_band: float = 0.2
-    """Half-width of the slices compared by ``max_waist``, as a share of the instance's length: wide enough to
-    hold a few of its 10 to 30 centroids."""
+    """Half-width of the slices compared by ``max_waist``, as a share of the instance's length (> 0): wide enough
+    to hold a few of its 10 to 30 centroids."""
     adjacency: float = 1.5
     """Communities are adjacent when subcluster centroids of both lie within this many subcluster sides."""
     min_support: float = 0.25

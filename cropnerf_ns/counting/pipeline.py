@@ -44,8 +44,9 @@ scale-free and with no per-crop parameter:
    (:mod:`cropnerf_ns.counting.refine`).
 6. *Shape*: an instance long, elongated and narrow in its middle, as two
    touching crops are and no single crop is, is cut there
-   (:mod:`cropnerf_ns.counting.shape`); the pieces of a cut that own no mask
-   region join their neighbour as in step 5. The span limit of step 3 moves
+   (:mod:`cropnerf_ns.counting.shape`); then, as at the end of step 5, every
+   community of the supercluster that owns no mask region (a piece of a cut
+   above all) joins its most affine neighbour. The span limit of step 3 moves
    with the size estimate; the shape does not.
 
 Every value that can change a count is a field of :class:`CountingConfig`.
