@@ -284,13 +284,17 @@ def _partition(
             local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, config)
             pieces = split_elongated(local, centroids[members], config.split_span * diameter, config)
             pieces = attach_unowned(pieces, members, evidence, affinity, centroids[members], diameter, config)
-        keep = local >= 0
-        community[members[keep]] = local[keep] + next_id
-        next_id += int(local.max(initial=-1)) + 1
-        keep = pieces >= 0
-        cut[members[keep]] = pieces[keep] + next_cut
-        next_cut += int(pieces.max(initial=-1)) + 1
+        next_id = _place(community, members, local, next_id)
+        next_cut = _place(cut, members, pieces, next_cut)
     return community[sub], cut[sub], num_super, num_sub
+
+
+def _place(community: np.ndarray, members: np.ndarray, local: np.ndarray, first: int) -> int:
+    """Write one supercluster's communities ``local`` (0..m-1, -1 = dropped) into ``community`` at ``members``
+    as ids from ``first``; returns the next free id."""
+    keep = local >= 0
+    community[members[keep]] = local[keep] + first
+    return first + int(local.max(initial=-1)) + 1
 
 
 def check_points(points: np.ndarray, name: str) -> np.ndarray:
