@@ -101,7 +101,9 @@ def test_extent_diameter_of_a_sampled_sphere_is_its_diameter_and_instances_are_m
     assert extent_diameter(large) == pytest.approx(2.0, rel=0.03)
     points = np.concatenate([small, large, [[9.0, 9.0, 9.0]]])
     labels = np.r_[np.full(len(small), 4), np.full(len(large), 1), -1]
-    assert sorted(instance_extents(points, labels)) == pytest.approx([1.0, 2.0], rel=0.03)
+    extents, counts = instance_extents(points, labels)
+    assert extents[np.argsort(extents)] == pytest.approx([1.0, 2.0], rel=0.03)
+    assert sorted(counts) == sorted([len(small), len(large)])
 
 
 def test_a_partition_inconsistent_with_its_size_asks_for_another():
@@ -121,6 +123,23 @@ def test_a_partition_inconsistent_with_its_size_asks_for_another():
     assert np.median(extents) / 2.0 > 1.0
     assert corrected_size(2.0, extents, config) == pytest.approx(1.0, rel=0.1)
     assert corrected_size(1.0, np.zeros(0), config) is None
+
+
+def test_small_instances_that_hold_few_points_do_not_make_the_size_too_large():
+    config = CountingConfig()
+    rng = np.random.default_rng(RNG_SEED)
+    # a NeRF cloud at the right size: whole crops (1.0, 300 points) and a third of fragments and partly
+    # reconstructed crops that read small but hold a few dozen points (cotton-20-severe's lower quartile: 0.83)
+    extents = np.r_[rng.normal(1.0, 0.05, 20), rng.normal(0.5, 0.1, 10)]
+    counts = np.r_[np.full(20, 300), np.full(10, 30)]
+    assert np.quantile(extents, config.size_check_quantile) < 1.0 / (1.0 + config.size_tolerance)
+    assert corrected_size(1.0, extents, config, counts) is None
+    # without the points, the same extents land on the fragments
+    assert corrected_size(1.0, extents, config) == pytest.approx(0.5, abs=0.1)
+    # twice the size: the isolated crops hold a third of the points of a merged pair, and still land
+    extents = np.r_[rng.normal(1.0, 0.05, 30), rng.normal(2.2, 0.2, 70)]
+    counts = np.r_[np.full(30, 300), np.full(70, 900)]
+    assert corrected_size(2.0, extents, config, counts) == pytest.approx(1.0, rel=0.1)
 
 
 def test_a_correction_that_turns_back_is_halved_and_none_multiplies_the_count():

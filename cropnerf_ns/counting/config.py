@@ -105,7 +105,10 @@ class CountingConfig:
     size_landing: float = 0.1
     """... the quantile of the instances' extents taken then: the smallest instances are the isolated crops
     (at twice the estimate it landed on 0.80 to 1.06 of it on nine blender-dev cases; the lower quartile
-    landed on 0.94 to 1.46)."""
+    landed on 0.94 to 1.46). The same quantile weighted by the instances' points must be below the bar too:
+    fragments and partly reconstructed crops hold few points (on a NeRF cloud of a cotton plant at the right
+    size the lower quartile read 0.83, the weighted 10th percentile 0.87; at twice the size, on six blender-dev
+    cases, the weighted one read 0.44 to 0.77)."""
     size_pieces: float = 0.35
     """Instances larger than the assumed diameter by more than a factor ``1 + size_pieces`` are pieces of crops
     (about 1.45 at half the true size): it re-runs with a larger size

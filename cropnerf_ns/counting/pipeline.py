@@ -22,7 +22,8 @@ scale-free and with no per-crop parameter:
    found and re-runs with a corrected size when they disagree (crops cut in
    pieces: a median extent above ``1 + size_pieces`` times ``d``; merged
    neighbours: isolated crops, the lower quartile, below ``d / (1 +
-   size_tolerance)``; :func:`cropnerf_ns.counting.size.corrected_size`, a
+   size_tolerance)``, and holding points, not fragments;
+   :func:`cropnerf_ns.counting.size.corrected_size`, a
    correction that turns back halved), so a size wrong by half or twice
    costs a re-run, not a multiplied count.
 2. *Votes by real visibility*: a view votes on a pair only with labels that
@@ -216,7 +217,8 @@ def count_instances(
         passes.append(diameter)
         labels_now = partitions[-1][0]  # before the cuts of step 6: they answer a size too large themselves
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
-        proposed = corrected_size(diameter, instance_extents(points, labels_now), config)
+        extents, sizes = instance_extents(points, labels_now)
+        proposed = corrected_size(diameter, extents, config, sizes)
         diameter, keep = next_size(passes, counts, proposed)
         if diameter is None:
             break

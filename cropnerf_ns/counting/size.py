@@ -14,7 +14,9 @@ The partition then checks the size it was cut with against the 3D extent of
 the instances it found (:func:`instance_extents`, :func:`corrected_size`), a
 cue the masks do not bias: cut with half the true diameter, every crop comes
 out in pieces whose extent is well above the size assumed; cut with twice
-it, the isolated crops stay whole, well below it. The count re-runs with the
+it, the isolated crops stay whole, well below it, and hold their share of the
+points (fragments and partly reconstructed crops of a NeRF cloud read small
+too, but hold few points). The count re-runs with the
 corrected size (at most ``size_passes`` partitions in all; :func:`next_size`
 halves a correction that turns back and refuses one that multiplies the count).
 """
@@ -98,20 +100,31 @@ def extent_diameter(points: np.ndarray) -> float:
     return float(np.mean(hi - lo) / 0.9)
 
 
-def instance_extents(points: np.ndarray, labels: np.ndarray) -> np.ndarray:
+def instance_extents(points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`extent_diameter` of every instance that ``labels`` (N,, -1 = none) make of ``points`` (N, 3),
-    those with an extent only."""
+    those with an extent only, and the number of points of each."""
     order = np.argsort(labels, kind="stable")
     bounds = np.flatnonzero(np.diff(labels[order])) + 1
-    sizes = np.array([extent_diameter(points[idx]) for idx in np.split(order, bounds) if labels[idx[0]] >= 0])
-    return sizes[sizes > 0]
+    groups = [idx for idx in np.split(order, bounds) if len(idx) and labels[idx[0]] >= 0]
+    sizes = np.array([extent_diameter(points[idx]) for idx in groups])
+    counts = np.array([len(idx) for idx in groups])
+    return sizes[sizes > 0], counts[sizes > 0]
 
 
-def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) -> float | None:
+def weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    """The ``q`` quantile (0 to 1) of ``values`` (n,) when each counts ``weights`` (n,, > 0) times."""
+    order = np.argsort(values)
+    mass = np.cumsum(weights[order])
+    return float(values[order][min(int(np.searchsorted(mass, q * mass[-1])), len(values) - 1)])
+
+
+def corrected_size(
+    assumed: float, extents: np.ndarray, config: CountingConfig, counts: np.ndarray | None = None
+) -> float | None:
     """The diameter to partition again with, or None when the partition agrees with the ``assumed`` one.
 
-    ``extents`` are :func:`instance_extents` of the partition cut with
-    ``assumed`` (one per instance, not per point). When their median is
+    ``extents`` and ``counts`` are :func:`instance_extents` of the partition cut with
+    ``assumed`` (one per instance; ``counts`` their points, all equal if None). When their median is
     larger than ``assumed`` by more than a factor ``1 + size_pieces``, the
     instances are pieces of crops held apart by the span limit (a piece reads
     about 1.45 times the size assumed whatever the crop's size), and a crop is
@@ -124,15 +137,23 @@ def corrected_size(assumed: float, extents: np.ndarray, config: CountingConfig) 
     is taken (the ``size_landing`` quantile). The median cannot see that under
     severe masks, where merged masks inflate the larger extents as much as the
     excess size does (at twice the size it read up to 1.13 of it, the lower
-    quartile 0.47 to 0.73). Pieces are checked first: their fragments read
-    small too.
+    quartile 0.47 to 0.73). The small instances must also hold points: the
+    ``size_landing`` quantile weighted by the instances' points (the extent
+    of the instance a crop point lies in) must be as small. Fragments and
+    partly reconstructed crops of a NeRF cloud read small but hold few points;
+    a size too large leaves whole crops small. Pieces are checked first: their
+    fragments read small too.
     """
     if len(extents) == 0:
         return None
+    counts = np.ones(len(extents)) if counts is None else np.asarray(counts, dtype=np.float64)
     ratio = float(np.median(extents)) / assumed
     if ratio > 1.0 + config.size_pieces:
         return assumed * ratio**2
-    if np.quantile(extents, config.size_check_quantile) < assumed / (1.0 + config.size_tolerance):
+    bar = assumed / (1.0 + config.size_tolerance)
+    if np.quantile(extents, config.size_check_quantile) < bar and weighted_quantile(
+        extents, counts, config.size_landing
+    ) < bar:
         return float(np.quantile(extents, config.size_landing))
     return None
 
