@@ -217,8 +217,8 @@ def count_instances(
         passes.append(diameter)
         labels_now = partitions[-1][0]  # before the cuts of step 6: they answer a size too large themselves
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
-        extents, sizes = instance_extents(points, labels_now)
-        proposed = corrected_size(diameter, extents, config, sizes)
+        extents, num_points = instance_extents(points, labels_now)
+        proposed = corrected_size(diameter, extents, config, num_points)
         diameter, keep = next_size(passes, counts, proposed)
         if diameter is None:
             break

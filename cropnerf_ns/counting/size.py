@@ -75,12 +75,17 @@ def robust_diameter(sizes: np.ndarray, semantic_only: bool = False) -> float:
     masks (connected components of crop pixels) never split a crop but join
     every touching pair, so there only the plain median is taken.
     """
-    sizes = np.sort(np.asarray(sizes, dtype=np.float64))
+    sizes = np.asarray(sizes, dtype=np.float64)
     if semantic_only:
         return float(np.median(sizes))
-    mass = np.cumsum(sizes**2)
-    weighted = sizes[min(int(np.searchsorted(mass, 0.5 * mass[-1])), len(sizes) - 1)]
-    return float(np.sqrt(np.median(sizes) * weighted))
+    return float(np.sqrt(np.median(sizes) * weighted_quantile(sizes, sizes**2, 0.5)))
+
+
+def weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    """The ``q`` quantile (0 to 1) of ``values`` (n,) when each counts ``weights`` (n,, > 0) times."""
+    order = np.argsort(values)
+    mass = np.cumsum(weights[order])
+    return float(values[order][min(int(np.searchsorted(mass, q * mass[-1])), len(values) - 1)])
 
 
 def fallback_diameter(clouds: Clouds) -> float:
@@ -109,13 +114,6 @@ def instance_extents(points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray
     sizes = np.array([extent_diameter(points[idx]) for idx in groups])
     counts = np.array([len(idx) for idx in groups])
     return sizes[sizes > 0], counts[sizes > 0]
-
-
-def weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
-    """The ``q`` quantile (0 to 1) of ``values`` (n,) when each counts ``weights`` (n,, > 0) times."""
-    order = np.argsort(values)
-    mass = np.cumsum(weights[order])
-    return float(values[order][min(int(np.searchsorted(mass, q * mass[-1])), len(values) - 1)])
 
 
 def corrected_size(
