@@ -4,6 +4,7 @@
     python benchmarks/counting_accuracy.py --cache-dir DIR --splits test                    # the frozen test split
     python benchmarks/counting_accuracy.py --cache-dir DIR --sensitivity                    # every parameter +-30 %
     python benchmarks/counting_accuracy.py --cache-dir DIR --size-scale                     # diameter x 0.5 .. 2
+    python benchmarks/counting_accuracy.py --cache-dir DIR --size-curve                     # one partition per size
 
 Three splits:
 
@@ -252,13 +253,28 @@ def sweep_table(rows: list[dict], names: list[str]) -> str:
     return "\n".join(lines)
 
 
+def case_table(rows: list[dict], names: list[str]) -> str:
+    """Per case (scene and preset): the truth, and the count (diameter used) of every config."""
+    cases = sorted({(r["scene"], r["preset"], r["truth"]) for r in rows})
+    by = {(r["scene"], r["preset"], r["config"]): r for r in rows}
+    lines = ["| case | truth | " + " | ".join(names) + " |", "|---|---:|" + "---|" * len(names)]
+    for scene, preset, truth in cases:
+        cells = [f"{r['count']} ({r['diameter']:.3f})" if (r := by.get((scene, preset, n))) else "" for n in names]
+        lines.append(f"| {scene} {preset} | {truth} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
     """``sensitivity``: each numeric parameter at 0.7 and 1.3 times its default; ``size``: the estimated
-    diameter replaced by 0.5 .. 2 times itself."""
+    diameter replaced by 0.5 .. 2 times itself (then checked and corrected as always); ``curve``: one
+    partition at each of 0.5 .. 2 times the estimate, no correction (how steep the count is in the size)."""
     default = CountingConfig()
     configs = [("cropnerf+", default, None)]
     if kind == "size":
         return configs + [(f"diameter x{f}", default, f) for f in (0.5, 0.7, 1.4, 2.0)]
+    if kind == "curve":
+        fixed = replace(default, size_passes=1)
+        return configs + [(f"fixed x{f}", fixed, f) for f in (0.5, 0.7, 0.85, 1.0, 1.2, 1.4, 2.0)]
     for name in TUNABLE:
         value = getattr(default, name)
         for f in (0.7, 1.3):
@@ -280,14 +296,17 @@ def main() -> None:
     sweep = parser.add_mutually_exclusive_group()
     sweep.add_argument("--sensitivity", action="store_true", help="each parameter at 0.7 and 1.3 x its default")
     sweep.add_argument("--size-scale", action="store_true", help="the estimated diameter x 0.5, 0.7, 1.4, 2")
+    sweep.add_argument("--size-curve", action="store_true",
+                       help="one partition at 0.5 .. 2 x the estimated diameter, no size correction")
     parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
                         help="override CountingConfig fields for every config (e.g. max_span=1.8)")
     add_output_arguments(parser)
     args = parser.parse_args()
 
     overrides = {k: type(getattr(CountingConfig(), k))(v) for k, v in (kv.split("=", 1) for kv in args.set)}
-    if args.sensitivity or args.size_scale:
-        configs = sweep_configs("size" if args.size_scale else "sensitivity")
+    sweeping = args.sensitivity or args.size_scale or args.size_curve
+    if sweeping:
+        configs = sweep_configs("size" if args.size_scale else "curve" if args.size_curve else "sensitivity")
         names = args.scenes or list(SENSITIVITY_CASES)
         presets, degradations = tuple(args.presets or ("moderate",)), ["none"]
     else:
@@ -306,7 +325,9 @@ def main() -> None:
     rows = map_cases(run_case, tasks, args.workers, lambda r: f"{r['split']:12s} {r['scene']:24s} {r['preset']:9s} "
                      f"{r['config']:28s} truth {r['truth']:4d} count {r['count']:4d}")
     config_names = [n for n, _, _ in configs]
-    text = sweep_table(rows, config_names) if (args.sensitivity or args.size_scale) else table(rows, config_names)
+    text = sweep_table(rows, config_names) if sweeping else table(rows, config_names)
+    if args.size_scale or args.size_curve:
+        text = case_table(rows, config_names) + "\n\n" + text
     footer = (f"\n\n{len(rows)} counts over {len(specs) + len(blender)} scenes in {time.perf_counter() - start:.0f} s "
               f"(mean {np.mean([r['seconds'] for r in rows]):.1f} s per count)")
     write_results(args, "counting_accuracy.py", text + footer, rows)
