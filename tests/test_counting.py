@@ -80,11 +80,12 @@ def _evidence(crop, env, cams, masks, groups=None):
     cs, es = point_spacing(crop), point_spacing(env)
     blocks, order = Blocks.sort(env, 16 * cs)
     env = env[order].astype(np.float32)
+    cfg = CountingConfig()
+    cap = cfg.footprint_cap
     clouds = Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
-                    cs, es, local_spacing(crop, cs), local_spacing(env, es), blocks)
+                    cs, es, local_spacing(crop, cs, cap), local_spacing(env, es, cap), blocks)
     rows = []
     for cam, mask in zip(cams, masks):
-        cfg = CountingConfig()
         view = rasterise_view(cam, mask, clouds, cfg)
         rows.append(subcluster_areas(view, clouds.num_subclusters, cfg.boundary_px))
     projected = np.array([r[0] for r in rows])
@@ -130,7 +131,7 @@ def test_occlusion_holds_when_the_cloud_is_sparse_relative_to_the_pixels():
     grid = Grid.for_camera(cams[j], 1.0)
     uv, _ = project(cams[j], env[len(crop):].astype(np.float32))
     ok = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
-    _, cells_bare, _ = splat(grid, uv[ok], np.zeros(ok.sum()))
+    _, cells_bare, _ = splat(grid, uv[ok], np.zeros(ok.sum()), CountingConfig().max_footprint_cells)
     assert len(np.unique(cells_bare)) < 0.1 * ok.sum() * (0.012 * cams[j].fx / 0.45) ** 2
 
 
@@ -249,3 +250,20 @@ def test_bad_inputs():
     assert res.count == 0 and np.all(res.labels == -1)
     with pytest.raises(ValueError, match="unknown variant"):
         CountingConfig(variant="nope")
+
+
+def test_footprints_are_capped_by_the_config_not_by_hidden_constants():
+    rng = np.random.default_rng(0)
+    grid_pts = np.stack(np.meshgrid(np.arange(40), np.arange(40), [0.0]), axis=-1).reshape(-1, 3) * 0.01
+    cloud = np.concatenate([grid_pts, [[5.0, 5.0, 5.0]]])  # a dense sheet and one far floater
+    spacing = point_spacing(cloud)
+    for cap in (2.0, 8.0):
+        local = local_spacing(cloud, spacing, cap)
+        assert local[-1] == pytest.approx(cap * spacing, rel=1e-5), "the floater's spacing is the cap"
+        assert np.median(local[:-1]) < 1.5 * spacing
+    camera = Camera(fx=100.0, fy=100.0, cx=50.0, cy=50.0, width=100, height=100, camera_to_world=np.eye(4))
+    grid = Grid.for_camera(camera, 1.0)
+    uv = np.array([[50.0, 50.0]]) + rng.uniform(-0.4, 0.4, (1, 2))
+    for cap in (2, 5):
+        _, cells, dist = splat(grid, uv, np.array([30.0]), cap)
+        assert dist.max() <= cap and len(cells) == pytest.approx(np.pi * cap**2, rel=0.35)

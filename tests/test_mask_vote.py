@@ -8,6 +8,9 @@ from cropnerf_ns.counting.raster import project
 from cropnerf_ns.data.cameras import Camera, look_at
 from cropnerf_ns.export.mask_vote import mask_votes, voted_crop_probability
 
+CAPS = {"footprint_cap": 8.0, "max_footprint_px": 12}
+"""The export's defaults (``ExportConfig.vote_footprint_cap``, ``vote_max_footprint_px``)."""
+
 
 def _camera(eye: tuple[float, float, float]) -> Camera:
     return Camera(fx=100.0, fy=100.0, cx=32.0, cy=32.0, width=64, height=64,
@@ -26,7 +29,7 @@ def test_a_point_is_crop_where_the_views_that_see_it_label_it_and_hidden_points_
     camera = _camera((0.0, 0.0, 1.0))
     left = np.zeros((64, 64), dtype=np.int32)
     left[:, :32] = 1
-    crop, seen = mask_votes(points, [camera], [lambda: left], footprint=1.25, depth_tolerance=2.0)
+    crop, seen = mask_votes(points, [camera], [lambda: left], footprint=1.25, depth_tolerance=2.0, **CAPS)
     uv, _ = project(camera, front.astype(np.float32))
     n = len(front)
     assert np.all(seen[:n] == 1), "every point of the front plane is in view and unhidden"
@@ -39,7 +42,7 @@ def test_views_that_disagree_split_the_vote_and_unseen_points_keep_the_field_pro
     cameras = [_camera((0.0, 0.0, 1.0)), _camera((0.05, 0.0, 1.0))]
     everything = np.ones((64, 64), dtype=np.int32)
     nothing = np.zeros((64, 64), dtype=np.int32)
-    crop, seen = mask_votes(points, cameras, [lambda: everything, lambda: nothing], 1.25, 2.0)
+    crop, seen = mask_votes(points, cameras, [lambda: everything, lambda: nothing], 1.25, 2.0, **CAPS)
     both = seen == 2
     assert both.mean() > 0.9
     np.testing.assert_array_equal(crop[both], 1)

@@ -38,7 +38,8 @@ FRACTIONS: tuple[str, ...] = (
 """Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
 _AT_LEAST_ONE = (
-    "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes"
+    "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes",
+    "footprint_cap", "max_footprint_cells",
 )
 
 
@@ -67,6 +68,15 @@ class CountingConfig:
     """Most raster cells across an image: finer only costs time (a crop is still 15 to 30 cells across)."""
     footprint: float = 1.25
     """Radius of each point's disk in the z-buffers, in point spacings (fills the holes between points)."""
+    footprint_cap: float = 8.0
+    """Largest spacing of a point, in typical point spacings of its cloud: each point's spacing is measured from
+    the points around it (:func:`cropnerf_ns.counting.partition.local_spacing`), so a sparse part of a cloud (a
+    thin leaf, a rarely seen wall) still hides what lies behind it; the cap keeps an isolated floater from
+    covering a crop."""
+    max_footprint_cells: int = 12
+    """Largest footprint radius in raster cells (a point near the camera is clipped to it): at the median crop
+    depth a point covers about one cell (``footprint / raster_cell``), a point of the sparsest kind
+    (``footprint_cap``) about seven."""
     depth_tolerance: float = 2.0
     """A crop point is visible when no environment surface is nearer by more than this many spacings (the
     jitter of a surface sampled twice, once in each cloud)."""

@@ -24,7 +24,7 @@ from scipy import ndimage
 
 from cropnerf_ns.counting.config import CountingConfig
 from cropnerf_ns.counting.partition import voxel_index
-from cropnerf_ns.counting.raster import MAX_FOOTPRINT_CELLS, Grid, depth_buffer, in_image, own_cells, project, splat
+from cropnerf_ns.counting.raster import Grid, depth_buffer, in_image, own_cells, project, splat
 from cropnerf_ns.data.cameras import Camera
 
 
@@ -102,8 +102,9 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
     keys = np.unique(sub * grid.size + own)
     projected = np.bincount(keys // grid.size, minlength=clouds.num_subclusters)
 
-    front = surface_depth(grid, own, own_z, nearest, footprint * spacing * focal, focal)
-    env_z = _environment_depth(camera, grid, clouds, owner >= 0, float(depth.max()) + tol, footprint)
+    max_cells = config.max_footprint_cells
+    front = surface_depth(grid, own, own_z, nearest, footprint * spacing * focal, focal, max_cells)
+    env_z = _environment_depth(camera, grid, clouds, owner >= 0, float(depth.max()) + tol, footprint, max_cells)
     np.minimum(front, env_z, out=front)
     visible = (owner >= 0) & (own_z <= front + tol)
     return ViewRaster(
@@ -156,14 +157,15 @@ class Blocks:
 
 
 def _environment_depth(
-    camera: Camera, grid: Grid, clouds: Clouds, occupied: np.ndarray, max_depth: float, footprint: float
+    camera: Camera, grid: Grid, clouds: Clouds, occupied: np.ndarray, max_depth: float, footprint: float,
+    max_cells: float,
 ) -> np.ndarray:
     """Z-buffer of the environment cloud over the cells near crop-occupied cells (``inf`` elsewhere).
 
     Only blocks in front of the farthest crop point whose screen disk reaches a
     crop-occupied cell are projected (culling changes nothing in the result).
     """
-    reach = MAX_FOOTPRINT_CELLS + 1
+    reach = int(np.ceil(max_cells)) + 1
     near_crop = _box_any(occupied.reshape(grid.height, grid.width), reach)
     focal = 0.5 * (camera.fx + camera.fy)
     blocks = clouds.blocks
@@ -185,7 +187,7 @@ def _environment_depth(
         return np.full(grid.size, np.inf, dtype=np.float32)
     zbuf = depth_buffer(grid, cells, depth)
     nearest = depth == zbuf[cells]
-    return surface_depth(grid, cells, zbuf, nearest, footprint * clouds.env_footprint[idx] * focal, focal)
+    return surface_depth(grid, cells, zbuf, nearest, footprint * clouds.env_footprint[idx] * focal, focal, max_cells)
 
 
 def _box_any(mask: np.ndarray, reach: int) -> np.ndarray:
@@ -209,13 +211,14 @@ def _square_hits(mask: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np
 
 def surface_depth(
     grid: Grid, cells: np.ndarray, nearest_depth: np.ndarray, nearest: np.ndarray, footprint_px: np.ndarray,
-    focal: float,
+    focal: float, max_cells: float,
 ) -> np.ndarray:
     """Z-buffer of a sampled surface, footprints filled in (``inf`` = empty).
 
     ``cells`` is each point's own cell, ``nearest_depth`` the per-cell nearest
     depth, ``nearest`` marks the points that are nearest in their cell and
-    ``footprint_px`` is each point's footprint radius times the focal length.
+    ``footprint_px`` is each point's footprint radius times the focal length (at most ``max_cells`` cells
+    once projected).
     Each non-empty cell spreads its nearest depth over a disk of
     ``footprint_px / depth`` pixels around the cell centre (the world footprint
     projected at that depth), so that the holes between samples are filled.
@@ -228,7 +231,7 @@ def surface_depth(
     filled = np.flatnonzero(np.isfinite(nearest_depth))
     depth = nearest_depth[filled]
     centres = np.stack([(filled % grid.width + 0.5) * grid.cell, (filled // grid.width + 0.5) * grid.cell], axis=1)
-    pt, covered, dist = splat(grid, centres, radius[filled] / (depth * grid.cell))
+    pt, covered, dist = splat(grid, centres, radius[filled] / (depth * grid.cell), max_cells)
     return depth_buffer(grid, covered, depth[pt] * (1.0 + dist * (grid.cell / focal)))
 
 

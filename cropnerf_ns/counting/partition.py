@@ -33,7 +33,7 @@ def point_spacing(points: np.ndarray, seed: int = 0) -> float:
     return r_k * np.sqrt(np.pi / k) * np.sqrt(fraction)
 
 
-def local_spacing(points: np.ndarray, typical: float, cap: float = 8.0) -> np.ndarray:
+def local_spacing(points: np.ndarray, typical: float, cap: float) -> np.ndarray:
     """Per-point spacing (N,) from the number of points around it, at most ``cap * typical``.
 
     Points are counted in the 3 x 3 x 3 voxels of side ``h = 3 typical`` around

@@ -192,10 +192,10 @@ def count_instances(
     crop_spacing = point_spacing(points, config.seed)
     env_spacing = point_spacing(env_local, config.seed) if len(env_local) > 1 else crop_spacing
     env_spacing = env_spacing or crop_spacing
-    crop_footprint = local_spacing(points, crop_spacing)
+    crop_footprint = local_spacing(points, crop_spacing, config.footprint_cap)
     blocks, order = Blocks.sort(env_local, BLOCK_SPACINGS * crop_spacing)
     env_local = env_local[order]
-    env_footprint = local_spacing(env_local, env_spacing)
+    env_footprint = local_spacing(env_local, env_spacing, config.footprint_cap)
 
     clouds = Clouds(
         points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks

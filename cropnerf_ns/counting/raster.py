@@ -17,10 +17,6 @@ import numpy as np
 
 from cropnerf_ns.data.cameras import Camera, distort
 
-MAX_FOOTPRINT_CELLS = 12
-"""Largest footprint radius, in cells (points nearer than that are clipped to it)."""
-
-
 @dataclass(frozen=True)
 class Grid:
     """The raster of one view: ``cell`` pixels per cell side, ``width`` x ``height`` cells."""
@@ -81,12 +77,14 @@ def own_cells(grid: Grid, uv: np.ndarray) -> np.ndarray:
     return row * grid.width + col
 
 
-def splat(grid: Grid, uv: np.ndarray, radius_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def splat(
+    grid: Grid, uv: np.ndarray, radius_cells: np.ndarray, max_radius_cells: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cells covered by each point's footprint: its own cell and every cell whose centre is within its radius.
 
     ``uv`` are full-resolution pixel coordinates (N, 2) of points in front of
     the camera, ``radius_cells`` their footprint radius in cells (clipped to
-    :data:`MAX_FOOTPRINT_CELLS`). Returns ``(point_index, cell_index, distance)``
+    ``max_radius_cells``). Returns ``(point_index, cell_index, distance)``
     for every covered cell inside the raster (flat row-major cell index;
     distance from the point to the cell centre, in cells).
     """
@@ -94,7 +92,7 @@ def splat(grid: Grid, uv: np.ndarray, radius_cells: np.ndarray) -> tuple[np.ndar
     y = uv[:, 1] / grid.cell
     col = np.floor(x).astype(np.int64)
     row = np.floor(y).astype(np.int64)
-    radius = np.minimum(radius_cells, MAX_FOOTPRINT_CELLS).astype(np.float32)
+    radius = np.minimum(radius_cells, max_radius_cells).astype(np.float32)
     reach = np.ceil(radius).astype(np.int64)
     points_out, cells_out, dist_out = [], [], []
     for r in np.unique(reach):

@@ -121,6 +121,11 @@ class ExportConfig(InstantiateConfig):
     """Radius of each point's disk in the vote's z-buffers, in point spacings (fills the holes between points)."""
     vote_depth_tolerance: float = 2.0
     """A point is seen when no surface is nearer by more than this many point spacings (surface thickness)."""
+    vote_footprint_cap: float = 8.0
+    """Largest spacing of a point, in typical spacings, measured from the points around it (a sparse leaf still
+    hides what is behind it, a floater does not blot out a crop)."""
+    vote_max_footprint_px: int = 12
+    """Largest radius of a point's disk in the vote's z-buffers, in pixels (a point near the camera is clipped)."""
     chunk: int = 8192
     """Rays (or field positions) evaluated at once."""
     seed: int = 0
@@ -131,6 +136,8 @@ class ExportConfig(InstantiateConfig):
             raise ValueError("num_rays, survey_rays, volume_points, vote_min_views and chunk must be >= 1")
         if self.vote_footprint <= 0 or self.vote_depth_tolerance < 0:
             raise ValueError("vote_footprint must be > 0 and vote_depth_tolerance >= 0")
+        if self.vote_footprint_cap < 1 or self.vote_max_footprint_px < 1:
+            raise ValueError("vote_footprint_cap and vote_max_footprint_px must be >= 1")
         for name in ("crop_threshold", "min_opacity"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
@@ -241,7 +248,8 @@ class CloudExporter:
         report(stage, 0, len(views))
         crop, seen = mask_votes(
             trained.frame.to_data(points), [v.camera for v in views], [v.load_mask for v in views],
-            self.config.vote_footprint, self.config.vote_depth_tolerance, lambda done, total: report(stage, done, total),
+            self.config.vote_footprint, self.config.vote_depth_tolerance, self.config.vote_footprint_cap,
+            self.config.vote_max_footprint_px, lambda done, total: report(stage, done, total),
         )
         return voted_crop_probability(crop, seen, field_probability, self.config.vote_min_views)
 

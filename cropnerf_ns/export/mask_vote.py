@@ -33,12 +33,16 @@ def mask_votes(
     masks: Sequence[Callable[[], np.ndarray]],
     footprint: float,
     depth_tolerance: float,
+    footprint_cap: float,
+    max_footprint_px: float,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(crop, seen)``: for each point (N,), how many masked views see it inside a crop mask, and see it at all.
 
     ``masks[i]()`` loads view ``i``'s (H, W) labels (0 = background). ``footprint``
-    and ``depth_tolerance`` are in point spacings of ``points``.
+    and ``depth_tolerance`` are in point spacings of ``points``; ``footprint_cap`` caps a point's own spacing in
+    typical spacings and ``max_footprint_px`` its disk's radius in pixels, as ``CountingConfig.footprint_cap``
+    and ``max_footprint_cells`` do in the counting module.
     """
     points = np.asarray(points, dtype=np.float32)
     crop = np.zeros(len(points), dtype=np.int32)
@@ -46,7 +50,7 @@ def mask_votes(
     if len(points) < 2:
         return crop, seen
     spacing = point_spacing(points)
-    radius = footprint * local_spacing(points, spacing)
+    radius = footprint * local_spacing(points, spacing, footprint_cap)
     tol = depth_tolerance * spacing
     for index, (camera, load) in enumerate(zip(cameras, masks)):
         uv, depth = project(camera, points)
@@ -54,7 +58,7 @@ def mask_votes(
         if len(idx):
             grid = Grid.for_camera(camera, 1.0)
             focal = 0.5 * (camera.fx + camera.fy)
-            point, cell, _ = splat(grid, uv[idx], radius[idx] * focal / depth[idx])
+            point, cell, _ = splat(grid, uv[idx], radius[idx] * focal / depth[idx], max_footprint_px)
             zbuf = depth_buffer(grid, cell, depth[idx][point])
             own = own_cells(grid, uv[idx])
             visible = depth[idx] <= zbuf[own] + tol
