@@ -17,8 +17,8 @@ from scipy import ndimage
 
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.cli._output import atomic_path
-from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, main
-from cropnerf_ns.counting import CountingConfig
+from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, landing_warning, main
+from cropnerf_ns.counting import CountingConfig, CountingResult
 from cropnerf_ns.data import load_scene
 
 CENTERS = [(0.0, 0.0, 0.0), (0.06, 0.0, 0.0), (0.0, 0.2, 0.05)]
@@ -274,3 +274,27 @@ def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_
     warning = few_masks_warning(load_scene(sparse))
     assert warning.startswith(f"{sparse}: only 2 of 12 views have masks")
     assert f"label 1 more with `cropnerf-pick-views {sparse} -n 1 --extend`" in warning
+
+
+def test_a_landing_far_below_the_estimate_is_warned_of_with_a_command_that_counts_at_the_estimate(scene, tmp_path):
+    def result(*passes: float) -> CountingResult:
+        return CountingResult(count=3, labels=np.zeros(0, dtype=np.int64), instances=(), config=CountingConfig(),
+                              instance_diameter=passes[-1], diameter_passes=passes)
+
+    out = tmp_path / "cropcount"
+    out.mkdir()
+    for name in ("crop.ply", "env.ply"):
+        shutil.copy(scene / name, out / name)
+    assert landing_warning(result(0.2), out, scene) is None  # one partition
+    assert landing_warning(result(0.2, 0.17), out, scene) is None  # within 0.8 of the estimate
+    assert landing_warning(result(0.1, 0.2), out, scene) is None  # a size too small corrected upward
+    warning = landing_warning(result(0.2, 0.12), out, scene)
+    assert "0.12" in warning and "0.60 of the masks' estimate (0.2)" in warning
+    command = warning.split("count at the estimate: ")[1].split()
+    assert command[0] == "ns-cropcount" and "--size-passes" in command
+    done = subprocess.run([sys.executable, "-m", "cropnerf_ns.cli.cropcount", *command[1:]], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "Count: 3"
+    counted = json.loads((tmp_path / "cropcount-estimate" / "count.json").read_text())
+    assert len(counted["parameters"]["instance_diameter_passes"]) == 1

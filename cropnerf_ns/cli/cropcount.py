@@ -66,6 +66,11 @@ MIN_MASKED_SHARE = 0.25
 20 (``benchmarks/results/sparse_masks_nerf.md``): the crop field and the crop pixels that shape the density come
 from the masked views. The warning changes no count; points mode needs fewer masks
 (``benchmarks/results/sparse_masks.md``)."""
+LANDING_WARNING = 0.8
+"""``--load-config`` warns when the partition's size check kept a diameter below this share of the first one (the
+masks' estimate): on NeRF clouds every such landing measured so far cut crops in pieces (cotton-30-small: the
+estimate 0.042 counted 27 of 30, the landing at 0.026 counted 55; ``benchmarks/results/nerf_accuracy.md``), while
+points-mode clouds land correctly from a size too large. The warning changes no count."""
 
 
 class InputError(Exception):
@@ -359,9 +364,8 @@ def _count_trained(args: CropCountArgs) -> int:
         "export": {k: v for k, v in vars(args.export).items() if not k.startswith("_")},
         "plant_box_source": clouds.box_source,
     }
-    few = few_masks_warning(trained.scene)
-    if few:
-        result = replace(result, warnings=(*result.warnings, few))
+    notes = (few_masks_warning(trained.scene), landing_warning(result, output_dir, info.scene_path))
+    result = replace(result, warnings=(*result.warnings, *(note for note in notes if note)))
     write_clouds(output_dir, clouds)
     write_picture(output_dir / PICTURE_FILE, clouds.crop_points, result.labels, result.count)
     write_outputs(output_dir, clouds.crop_points, result, parameters)
@@ -379,6 +383,21 @@ def few_masks_warning(scene: Scene) -> str | None:
         f"{scene.root}: only {masked} of {total} views have masks; counts from a trained model were up to five"
         f" times the truth with masks on 5 to 20 of 147 views and within 5 % with 40: label {wanted - masked} more with"
         f" `cropnerf-pick-views {scene.root} -n {wanted - masked} --extend`"
+    )
+
+
+def landing_warning(result: CountingResult, output_dir: Path, scene_path: Path) -> str | None:
+    """With --load-config: how to check a count whose size check landed below :data:`LANDING_WARNING` of the
+    masks' estimate, and how to count at the estimate from the exported clouds (points mode, no re-export)."""
+    passes, kept = result.diameter_passes, result.instance_diameter
+    if not passes or kept is None or kept >= LANDING_WARNING * passes[0]:
+        return None
+    return (
+        f"the size check kept an instance diameter of {kept:.3g}, {kept / passes[0]:.2f} of the masks' estimate"
+        f" ({passes[0]:.3g}); on NeRF clouds such a landing has cut crops in pieces. If {output_dir / PICTURE_FILE}"
+        f" shows crops in pieces, count at the estimate: ns-cropcount --data {scene_path} --crop-cloud"
+        f" {output_dir / CROP_FILE} --env-cloud {output_dir / ENV_FILE} --size-passes 1 --output-dir"
+        f" {output_dir}-estimate"
     )
 
 
