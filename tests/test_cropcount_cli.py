@@ -243,6 +243,7 @@ def test_console_script_exit_code_and_final_line(scene, tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "Count: 3"
+    assert "FutureWarning" not in done.stderr, "torch's deprecation notices on importing nerfstudio are silenced"
     bad = subprocess.run(cmd[:4] + [str(tmp_path / "none.ply")] + cmd[5:], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode != 0 and "Traceback" not in bad.stdout + bad.stderr
