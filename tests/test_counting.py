@@ -75,12 +75,11 @@ def test_two_touching_spheres_with_sometimes_merged_masks_count_two():
             assert np.bincount(res.labels[truth == t] + 1).max() >= 0.8 * np.sum(truth == t)
 
 
-def _evidence(crop, env, cams, masks, groups=None):
+def _evidence(crop, env, cams, masks, groups=None, cfg=CountingConfig()):
     groups = np.zeros(len(crop), dtype=np.int64) if groups is None else groups
     cs, es = point_spacing(crop), point_spacing(env)
     blocks, order = Blocks.sort(env, 16 * cs)
     env = env[order].astype(np.float32)
-    cfg = CountingConfig()
     cap = cfg.footprint_cap
     clouds = Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
                     cs, es, local_spacing(crop, cs, cap), local_spacing(env, es, cap), blocks)
@@ -133,6 +132,10 @@ def test_occlusion_holds_when_the_cloud_is_sparse_relative_to_the_pixels():
     ok = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
     _, cells_bare, _ = splat(grid, uv[ok], np.zeros(ok.sum()), CountingConfig().max_footprint_cells)
     assert len(np.unique(cells_bare)) < 0.1 * ok.sum() * (0.012 * cams[j].fx / 0.45) ** 2
+    # the two footprint caps are what lets the sparse wall hide: with either at 1, the sphere shows through
+    for capped in (CountingConfig(max_footprint_cells=1), CountingConfig(footprint_cap=1.0)):
+        projected, visible, _ = _evidence(crop, env, cams, masks, cfg=capped)
+        assert np.median(visible[hidden, 0] / projected[hidden, 0]) > 0.3
 
 
 def test_signed_label_propagation_keeps_a_node_with_only_negative_edges_alone():

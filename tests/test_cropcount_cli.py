@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shlex
 import shutil
 import subprocess
 import sys
@@ -278,24 +279,30 @@ def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_
 
 
 def test_a_landing_far_below_the_estimate_is_warned_of_with_a_command_that_counts_at_the_estimate(scene, tmp_path):
-    def result(*passes: float) -> CountingResult:
-        return CountingResult(count=3, labels=np.zeros(0, dtype=np.int64), instances=(), config=CountingConfig(),
+    def result(*passes: float, config: CountingConfig = CountingConfig()) -> CountingResult:
+        return CountingResult(count=3, labels=np.zeros(0, dtype=np.int64), instances=(), config=config,
                               instance_diameter=passes[-1], diameter_passes=passes)
 
+    assert main(_args(scene, tmp_path / "default")) == 0
+    estimate = json.loads((tmp_path / "default" / "count.json").read_text())["parameters"]["instance_diameter_passes"]
+    estimate = estimate[0]
     out = tmp_path / "cropcount"
     out.mkdir()
     for name in ("crop.ply", "env.ply"):
         shutil.copy(scene / name, out / name)
-    assert landing_warning(result(0.2), out, scene) is None  # one partition
-    assert landing_warning(result(0.2, 0.17), out, scene) is None  # within 0.8 of the estimate
-    assert landing_warning(result(0.1, 0.2), out, scene) is None  # a size too small corrected upward
-    warning = landing_warning(result(0.2, 0.12), out, scene)
-    assert "0.12" in warning and "0.60 of the masks' estimate (0.2)" in warning
-    command = warning.split("count at the estimate: ")[1].split()
-    assert command[0] == "ns-cropcount" and "--size-passes" in command
+    assert landing_warning(result(estimate), out, scene) is None  # one partition
+    assert landing_warning(result(estimate, 0.85 * estimate), out, scene) is None  # within 0.8 of the estimate
+    assert landing_warning(result(0.5 * estimate, estimate), out, scene) is None  # a size too small corrected upward
+    warning = landing_warning(result(estimate, 0.6 * estimate), out, scene)
+    assert f"0.60 of the first size ({estimate:.3g})" in warning
+    command = shlex.split(warning.split("count at the first size: ")[1])
+    assert command[0] == "ns-cropcount"
+    assert command[-6:-2] == ["--instance-diameter", repr(estimate), "--size-passes", "1"]
     done = subprocess.run([sys.executable, "-m", "cropnerf_ns.cli.cropcount", *command[1:]], capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "Count: 3"
-    counted = json.loads((tmp_path / "cropcount-estimate" / "count.json").read_text())
-    assert len(counted["parameters"]["instance_diameter_passes"]) == 1
+    counted = json.loads((tmp_path / "cropcount-first-size" / "count.json").read_text())
+    assert counted["parameters"]["instance_diameter_passes"] == [estimate]
+    seeded = landing_warning(result(estimate, 0.6 * estimate, config=CountingConfig(seed=3)), out, scene)
+    assert "--seed 3 --instance-diameter" in seeded  # the other counting options are passed on

@@ -30,9 +30,10 @@ from __future__ import annotations
 import colorsys
 import csv
 import io
+import shlex
 import sys
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -66,7 +67,7 @@ MIN_MASKED_SHARE = 0.25
 20 (``benchmarks/results/sparse_masks_nerf.md``): the crop field and the crop pixels that shape the density come
 from the masked views. The warning changes no count; points mode needs fewer masks
 (``benchmarks/results/sparse_masks.md``)."""
-LANDING_WARNING = 0.8
+LANDING_WARNING_SHARE = 0.8
 """``--load-config`` warns when the partition's size check kept a diameter below this share of the first one (the
 masks' estimate): on NeRF clouds every such landing measured so far cut crops in pieces (cotton-30-small: the
 estimate 0.042 counted 27 of 30, the landing at 0.026 counted 55; ``benchmarks/results/nerf_accuracy.md``), while
@@ -387,17 +388,27 @@ def few_masks_warning(scene: Scene) -> str | None:
 
 
 def landing_warning(result: CountingResult, output_dir: Path, scene_path: Path) -> str | None:
-    """With --load-config: how to check a count whose size check landed below :data:`LANDING_WARNING` of the
-    masks' estimate, and how to count at the estimate from the exported clouds (points mode, no re-export)."""
+    """With --load-config: how to check a count whose size check landed below :data:`LANDING_WARNING_SHARE` of the
+    first size (the masks' estimate, or ``--instance-diameter``), and the points-mode command that counts the
+    exported clouds once at that size (no re-export; the other counting options as given)."""
     passes, kept = result.diameter_passes, result.instance_diameter
-    if not passes or kept is None or kept >= LANDING_WARNING * passes[0]:
+    if not passes or kept is None or kept >= LANDING_WARNING_SHARE * passes[0]:
         return None
+    given, default = result.config, CountingConfig()
+    options = [
+        (f"--{f.name.replace('_', '-')}", str(getattr(given, f.name)))
+        for f in fields(CountingConfig)
+        if f.name not in ("instance_diameter", "size_passes") and getattr(given, f.name) != getattr(default, f.name)
+    ]
+    command = [
+        "ns-cropcount", "--data", str(scene_path), "--crop-cloud", str(output_dir / CROP_FILE),
+        "--env-cloud", str(output_dir / ENV_FILE), *(word for option in options for word in option),
+        "--instance-diameter", repr(passes[0]), "--size-passes", "1", "--output-dir", f"{output_dir}-first-size",
+    ]
     return (
-        f"the size check kept an instance diameter of {kept:.3g}, {kept / passes[0]:.2f} of the masks' estimate"
+        f"the size check kept an instance diameter of {kept:.3g}, {kept / passes[0]:.2f} of the first size"
         f" ({passes[0]:.3g}); on NeRF clouds such a landing has cut crops in pieces. If {output_dir / PICTURE_FILE}"
-        f" shows crops in pieces, count at the estimate: ns-cropcount --data {scene_path} --crop-cloud"
-        f" {output_dir / CROP_FILE} --env-cloud {output_dir / ENV_FILE} --size-passes 1 --output-dir"
-        f" {output_dir}-estimate"
+        f" shows crops in pieces, count at the first size: {shlex.join(command)}"
     )
 
 

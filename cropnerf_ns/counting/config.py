@@ -10,6 +10,7 @@ all in ``count.json``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from typing import Literal, get_args
 
@@ -75,8 +76,8 @@ class CountingConfig:
     covering a crop."""
     max_footprint_cells: int = 12
     """Largest footprint radius in raster cells (a point near the camera is clipped to it): at the median crop
-    depth a point covers about one cell (``footprint / raster_cell``), a point of the sparsest kind
-    (``footprint_cap``) about seven."""
+    depth a point's footprint has a radius of about one cell (``footprint / raster_cell``), a point of the
+    sparsest kind (``footprint_cap``) about seven."""
     depth_tolerance: float = 2.0
     """A crop point is visible when no environment surface is nearer by more than this many spacings (the
     jitter of a surface sampled twice, once in each cloud)."""
@@ -180,6 +181,8 @@ class CountingConfig:
             value = getattr(self, f.name)
             if f.name in ("variant", "seed") or value is None:
                 continue
+            if not math.isfinite(value):
+                raise ValueError(f"{f.name} must be finite, got {value}")
             if f.name in _AT_LEAST_ONE:
                 ok, rule = value >= 1, ">= 1"
             elif f.name in _NON_NEGATIVE:

@@ -158,14 +158,14 @@ class Blocks:
 
 def _environment_depth(
     camera: Camera, grid: Grid, clouds: Clouds, occupied: np.ndarray, max_depth: float, footprint: float,
-    max_cells: float,
+    max_cells: int,
 ) -> np.ndarray:
     """Z-buffer of the environment cloud over the cells near crop-occupied cells (``inf`` elsewhere).
 
     Only blocks in front of the farthest crop point whose screen disk reaches a
     crop-occupied cell are projected (culling changes nothing in the result).
     """
-    reach = int(np.ceil(max_cells)) + 1
+    reach = int(max_cells) + 1
     near_crop = _box_any(occupied.reshape(grid.height, grid.width), reach)
     focal = 0.5 * (camera.fx + camera.fy)
     blocks = clouds.blocks
@@ -211,7 +211,7 @@ def _square_hits(mask: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np
 
 def surface_depth(
     grid: Grid, cells: np.ndarray, nearest_depth: np.ndarray, nearest: np.ndarray, footprint_px: np.ndarray,
-    focal: float, max_cells: float,
+    focal: float, max_cells: int,
 ) -> np.ndarray:
     """Z-buffer of a sampled surface, footprints filled in (``inf`` = empty).
 

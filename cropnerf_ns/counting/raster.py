@@ -17,6 +17,7 @@ import numpy as np
 
 from cropnerf_ns.data.cameras import Camera, distort
 
+
 @dataclass(frozen=True)
 class Grid:
     """The raster of one view: ``cell`` pixels per cell side, ``width`` x ``height`` cells."""

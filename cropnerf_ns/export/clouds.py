@@ -136,7 +136,7 @@ class ExportConfig(InstantiateConfig):
             raise ValueError("num_rays, survey_rays, volume_points, vote_min_views and chunk must be >= 1")
         if self.vote_footprint <= 0 or self.vote_depth_tolerance < 0:
             raise ValueError("vote_footprint must be > 0 and vote_depth_tolerance >= 0")
-        if self.vote_footprint_cap < 1 or self.vote_max_footprint_px < 1:
+        if not (self.vote_footprint_cap >= 1 and self.vote_max_footprint_px >= 1):  # NaN fails too
             raise ValueError("vote_footprint_cap and vote_max_footprint_px must be >= 1")
         for name in ("crop_threshold", "min_opacity"):
             if not 0.0 < getattr(self, name) < 1.0:

@@ -34,7 +34,7 @@ def mask_votes(
     footprint: float,
     depth_tolerance: float,
     footprint_cap: float,
-    max_footprint_px: float,
+    max_footprint_px: int,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(crop, seen)``: for each point (N,), how many masked views see it inside a crop mask, and see it at all.
