@@ -295,14 +295,15 @@ def test_a_landing_far_below_the_estimate_is_warned_of_with_a_command_that_count
     assert landing_warning(result(0.5 * estimate, estimate), out, scene) is None  # a size too small corrected upward
     warning = landing_warning(result(estimate, 0.6 * estimate), out, scene)
     assert f"0.60 of the first size ({estimate:.3g})" in warning
-    command = shlex.split(warning.split("count at the first size: ")[1])
+    command = shlex.split(warning.split("compare its picture: ")[1])
     assert command[0] == "ns-cropcount"
-    assert command[-6:-2] == ["--instance-diameter", repr(estimate), "--size-passes", "1"]
+    assert command[-7:-2] == ["--instance-diameter", repr(estimate), "--size-passes", "1", "--picture"]
     done = subprocess.run([sys.executable, "-m", "cropnerf_ns.cli.cropcount", *command[1:]], capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "Count: 3"
     counted = json.loads((tmp_path / "cropcount-first-size" / "count.json").read_text())
     assert counted["parameters"]["instance_diameter_passes"] == [estimate]
+    assert Image.open(tmp_path / "cropcount-first-size" / "instances.png").format == "PNG"  # to compare with
     seeded = landing_warning(result(estimate, 0.6 * estimate, config=CountingConfig(seed=3)), out, scene)
     assert "--seed 3 --instance-diameter" in seeded  # the other counting options are passed on

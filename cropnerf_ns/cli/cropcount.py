@@ -92,6 +92,9 @@ class CropCountArgs:
     """Points mode: PLY of the whole scene's points (crop included), same frame."""
     output_dir: Optional[Path] = None
     """Folder for the outputs (created if needed); --load-config default: <run folder>/cropcount."""
+    picture: bool = False
+    """Points mode: also write instances.png (the instances from three viewpoints; matplotlib takes about 3 s, 18 s
+    for 300k points). --load-config always writes it."""
     counting: tyro.conf.OmitArgPrefixes[CountingConfig] = CountingConfig()
     export: ExportConfig = field(default_factory=ExportConfig)
     """With --load-config: how the clouds are sampled (cropnerf_ns.export.ExportConfig)."""
@@ -403,12 +406,13 @@ def landing_warning(result: CountingResult, output_dir: Path, scene_path: Path) 
     command = [
         "ns-cropcount", "--data", str(scene_path), "--crop-cloud", str(output_dir / CROP_FILE),
         "--env-cloud", str(output_dir / ENV_FILE), *(word for option in options for word in option),
-        "--instance-diameter", repr(passes[0]), "--size-passes", "1", "--output-dir", f"{output_dir}-first-size",
+        "--instance-diameter", repr(passes[0]), "--size-passes", "1", "--picture", "--output-dir",
+        f"{output_dir}-first-size",
     ]
     return (
         f"the size check kept an instance diameter of {kept:.3g}, {kept / passes[0]:.2f} of the first size"
         f" ({passes[0]:.3g}); on NeRF clouds such a landing has cut crops in pieces. If {output_dir / PICTURE_FILE}"
-        f" shows crops in pieces, count at the first size: {shlex.join(command)}"
+        f" shows crops in pieces, count at the first size and compare its picture: {shlex.join(command)}"
     )
 
 
@@ -426,6 +430,9 @@ def main(args: CropCountArgs) -> int:
         if args.load_config is not None:
             return _count_trained(args)
         result, parameters, output_dir, crop = _count_points_mode(args)
+        if args.picture:  # before count.json, which is written last
+            output_dir.mkdir(parents=True, exist_ok=True)
+            write_picture(output_dir / PICTURE_FILE, crop, result.labels, result.count)
         write_outputs(output_dir, crop, result, parameters)
     except SceneError as err:
         return _print_errors(err.problems)
@@ -433,7 +440,7 @@ def main(args: CropCountArgs) -> int:
         return _print_errors([f"{args.crop_cloud or args.load_config}: {err}"])
     except (InputError, ExportError) as err:
         return _print_errors([str(err)])
-    _finish(result, output_dir, [])
+    _finish(result, output_dir, [PICTURE_FILE] if args.picture else [])
     return 0
 
 
