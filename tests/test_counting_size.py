@@ -77,11 +77,16 @@ def test_a_dilated_or_eroded_mask_boundary_does_not_change_the_size(pixels):
     assert error < 0.1 and error < 0.5 * mask_error, (error, mask_error)
 
 
-def test_a_known_instance_diameter_replaces_the_estimate():
+def test_a_known_instance_diameter_replaces_the_estimate_and_is_checked_like_it():
     crop, cameras, masks, true_diameter = _sphere_scene()
-    result = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.05))
-    assert result.instance_diameter == 0.05
-    assert result.count == 1
+    near = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.95 * true_diameter))
+    assert near.diameter_passes == (0.95 * true_diameter,)
+    assert near.count == 1
+    # 0.05 for a 6 cm sphere: its one instance reads 1.2 times the size, so the check takes the sphere's own
+    low = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.05))
+    assert low.diameter_passes[0] == 0.05
+    assert low.instance_diameter == pytest.approx(true_diameter, rel=0.05)
+    assert low.count == 1
 
 
 def test_every_tunable_parameter_is_validated_and_recorded():
@@ -109,11 +114,14 @@ def test_extent_diameter_of_a_sampled_sphere_is_its_diameter_and_instances_are_m
 def test_a_partition_inconsistent_with_its_size_asks_for_another():
     config = CountingConfig()
     rng = np.random.default_rng(RNG_SEED)
-    # consistent: right sizes read 0.9 to 1.3 (lobed, elongated crops, severe masks)
-    for ratio in (0.9, 1.0, 1.3):
+    # consistent: right sizes read 0.9 to 1.05 (their medians up to 1.3 under severe masks come from merged
+    # pairs, see the next test)
+    for ratio in (0.9, 1.0, 1.05):
         assert corrected_size(1.0, rng.normal(ratio, 0.05, 50), config) is None
-    # pieces of crops read about 1.45 the size assumed: the crop is at least that much larger again
-    assert corrected_size(0.5, rng.normal(0.73, 0.05, 200), config) == pytest.approx(1.07, rel=0.05)
+    # pieces of crops read about 1.45 the size assumed, at half the size and at 0.7 times alike: the crop is at
+    # least as large as its pieces, so their size is taken, never more (from 0.7 a second step would overshoot)
+    assert corrected_size(0.5, rng.normal(0.73, 0.05, 200), config) == pytest.approx(0.73, rel=0.05)
+    assert corrected_size(0.7, rng.normal(1.0, 0.05, 200), config) == pytest.approx(1.0, rel=0.05)
     # with twice the size, single crops (1) and merged pairs (2): the smaller instances give the size
     extents = np.r_[rng.normal(1.0, 0.05, 60), rng.normal(2.0, 0.1, 40)]
     assert corrected_size(2.0, extents, config) == pytest.approx(1.0, rel=0.1)
@@ -123,6 +131,25 @@ def test_a_partition_inconsistent_with_its_size_asks_for_another():
     assert np.median(extents) / 2.0 > 1.0
     assert corrected_size(2.0, extents, config) == pytest.approx(1.0, rel=0.1)
     assert corrected_size(1.0, np.zeros(0), config) is None
+
+
+def test_crops_partly_cut_in_pieces_raise_the_size_by_the_instances_that_hold_the_fewest_points():
+    config = CountingConfig()
+    rng = np.random.default_rng(RNG_SEED)
+    # dev-pear-11 (severe masks) at 0.74 times the size: most pears whole (1.3 of it), four cut off in small
+    # pieces; the median reads like merged pairs at the right size (1.30 on apple_71_severe), the instances
+    # holding the fewest points do not: even they are larger than the size
+    extents = np.r_[rng.normal(1.3, 0.05, 16), rng.normal(0.8, 0.05, 4)]
+    counts = np.r_[np.full(16, 600), np.full(4, 150)]
+    assert np.median(extents) < 1.0 + config.size_pieces
+    corrected = corrected_size(1.0, extents, config, counts)
+    assert 1.0 + config.size_pieces_weighted < corrected <= np.median(extents)
+    # the right size under severe masks: as many merged pairs (1.6), so the median reads as high, but the
+    # singles hold a fair share of the points and keep the size
+    extents = np.r_[rng.normal(1.0, 0.05, 10), rng.normal(1.6, 0.05, 10)]
+    counts = np.r_[np.full(10, 600), np.full(10, 1200)]
+    assert np.median(extents) > 1.25
+    assert corrected_size(1.0, extents, config, counts) is None
 
 
 def test_small_instances_that_hold_few_points_do_not_make_the_size_too_large():

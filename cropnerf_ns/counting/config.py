@@ -86,7 +86,7 @@ class CountingConfig:
     instance_diameter: float | None = None
     """A known crop diameter in the clouds' units (e.g. metres) instead of the estimate from the masks; None
     (the default) estimates it, so no crop needs it. Either is checked against the partition it cuts
-    (``size_tolerance``, ``size_pieces``)."""
+    (``size_tolerance``, ``size_pieces``, ``size_pieces_weighted``)."""
     size_views: int = 64
     """Masked views (evenly spread) whose mask regions are measured for the instance diameter: 64 views give
     hundreds of regions, enough for a steady median even when most are occluded or merged."""
@@ -121,14 +121,26 @@ class CountingConfig:
     size the lower quartile read 0.83, the weighted 10th percentile 0.87; at twice the size, on six blender-dev
     cases, the weighted one read 0.44 to 0.77)."""
     size_pieces: float = 0.35
-    """Instances larger than the assumed diameter by more than a factor ``1 + size_pieces`` are pieces of crops
-    (about 1.45 at half the true size): it re-runs with a larger size
-    (:func:`cropnerf_ns.counting.size.corrected_size`). Right sizes read at most 1.3 (lobed and elongated crops
-    extend beyond their mask-equivalent diameter, severe masks shrink the estimate)."""
-    size_passes: int = 3
-    """Most partitions per count: from half or twice the true size one re-run settles it, a second one catches an
-    overshoot; the last partition is kept if none agrees (the one before a refused landing,
-    :func:`cropnerf_ns.counting.size.next_size`)."""
+    """Instances larger than the assumed diameter by more than a factor ``1 + size_pieces`` (their median) are
+    pieces of crops held apart by ``max_span`` (they read 1.4 to 1.5 at half and at 0.7 times the true size
+    alike): it re-runs with their median as the size, a lower bound of the crop's, so the correction never
+    overshoots and a second one finishes it (:func:`cropnerf_ns.counting.size.corrected_size`). Right sizes read
+    at most 1.3 (lobed and elongated crops extend beyond their mask-equivalent diameter, merged masks join
+    pairs)."""
+    size_pieces_weighted: float = 0.08
+    """... and when that median is under the bar but the ``size_landing`` quantile weighted by the instances'
+    points is larger than the assumed diameter by more than a factor ``1 + size_pieces_weighted``, even the
+    instances that hold the smallest share of the crop points are larger than the size (the median of a
+    partition whose crops are partly cut reads like merged pairs': 1.30 on ``dev-pear-11`` at 0.74 times the
+    size, 1.30 on ``apple_71_severe`` at the estimate): it re-runs with that quantile, a gentle step. At the
+    estimate it read 0.76 to 1.12 on 24 dev and blender-dev cases, at 0.75 times 0.97 to 1.32; of the 43 dev
+    and blender-dev counts it fired at the estimate on three (``apple_71_oversplit``, whose masks cut in two
+    make the estimate small, 172 -> 166 of 158; ``rgb_cotton_42_moderate`` 24 -> 22 of 23; ``dev-cotton-11``
+    oversplit 21 of 20 both)."""
+    size_passes: int = 4
+    """Most partitions per count: from half the true size the pieces' median takes two re-runs (0.5, 0.74, 1.0)
+    and the weighted check one more; from twice it one landing settles it; the last partition is kept if none
+    agrees (the one before a refused landing, :func:`cropnerf_ns.counting.size.next_size`)."""
 
     # cropnerf+: partition and merge, in instance diameters d.
     min_points_fraction: float = 0.25

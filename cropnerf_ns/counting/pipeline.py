@@ -20,7 +20,8 @@ scale-free and with no per-crop parameter:
    instead of a fixed K that caps the count of chained clusters. The
    partition then measures ``d`` against the 3D extent of the instances it
    found and re-runs with a corrected size when they disagree (crops cut in
-   pieces: a median extent above ``1 + size_pieces`` times ``d``; merged
+   pieces: a median extent above ``1 + size_pieces`` times ``d``, or the
+   instances holding the fewest points above ``1 + size_pieces_weighted``; merged
    neighbours: isolated crops, the lower quartile, below ``d / (1 +
    size_tolerance)``, and holding points, not fragments;
    :func:`cropnerf_ns.counting.size.corrected_size`, a

@@ -122,36 +122,45 @@ def corrected_size(
     """The diameter to partition again with, or None when the partition agrees with the ``assumed`` one.
 
     ``extents`` and ``counts`` are :func:`instance_extents` of the partition cut with
-    ``assumed`` (one per instance; ``counts`` their points, all equal if None). When their median is
-    larger than ``assumed`` by more than a factor ``1 + size_pieces``, the
-    instances are pieces of crops held apart by the span limit (a piece reads
-    about 1.45 times the size assumed whatever the crop's size), and a crop is
-    at least that ratio larger than a piece, so the size is taken that ratio
-    beyond the pieces' (``median^2 / assumed``). Otherwise, a size too large
-    leaves the isolated crops whole and merges the touching ones, so its
-    smaller instances are single crops well below it: when the
-    ``size_check_quantile`` of the extents is smaller than ``assumed`` by more
-    than a factor ``1 + size_tolerance``, the size of the smallest instances
-    is taken (the ``size_landing`` quantile). The median cannot see that under
-    severe masks, where merged masks inflate the larger extents as much as the
-    excess size does (at twice the size it read up to 1.13 of it, the lower
-    quartile 0.47 to 0.73). The small instances must also hold points: the
-    ``size_landing`` quantile weighted by the instances' points (the extent
-    of the instance a crop point lies in) must be as small. Fragments and
-    partly reconstructed crops of a NeRF cloud read small but hold few points;
-    a size too large leaves whole crops small. Pieces are checked first: their
-    fragments read small too.
+    ``assumed`` (one per instance; ``counts`` their points, all equal if None).
+
+    - Pieces: when the median extent is larger than ``assumed`` by more than a
+      factor ``1 + size_pieces``, the instances are pieces of crops held apart
+      by the span limit (they read about 1.45 times the size assumed whatever
+      the crop's size, at half and at 0.7 times the true size alike). A crop is
+      at least as large as its pieces, so their median is taken: it never
+      overshoots, and a second correction finishes what the first left (from
+      half the size: 0.74, then 1.0 of the truth).
+    - Partly cut crops: when the median is under that bar but the
+      ``size_landing`` quantile weighted by the instances' points (the extent
+      of the instance a crop point lies in) is larger than ``assumed`` by more
+      than a factor ``1 + size_pieces_weighted``, even the instances holding
+      the fewest crop points are larger than the size: that quantile is taken.
+    - Merged crops: a size too large leaves the isolated crops whole and merges
+      the touching ones, so its smaller instances are single crops well below
+      it: when the ``size_check_quantile`` of the extents is smaller than
+      ``assumed`` by more than a factor ``1 + size_tolerance``, the size of the
+      smallest instances is taken (the ``size_landing`` quantile). The median
+      cannot see that under severe masks, where merged masks inflate the larger
+      extents as much as the excess size does (at twice the size it read up to
+      1.13 of it, the lower quartile 0.47 to 0.73). The small instances must
+      also hold points: the weighted ``size_landing`` quantile must be as
+      small. Fragments and partly reconstructed crops of a NeRF cloud read
+      small but hold few points; a size too large leaves whole crops small.
+
+    Pieces are checked first: their fragments read small too.
     """
     if len(extents) == 0:
         return None
     counts = np.ones(len(extents)) if counts is None else np.asarray(counts, dtype=np.float64)
-    ratio = float(np.median(extents)) / assumed
-    if ratio > 1.0 + config.size_pieces:
-        return assumed * ratio**2
+    median = float(np.median(extents))
+    if median > assumed * (1.0 + config.size_pieces):
+        return median
+    weighted = weighted_quantile(extents, counts, config.size_landing)
+    if weighted > assumed * (1.0 + config.size_pieces_weighted):
+        return weighted
     bar = assumed / (1.0 + config.size_tolerance)
-    if np.quantile(extents, config.size_check_quantile) < bar and weighted_quantile(
-        extents, counts, config.size_landing
-    ) < bar:
+    if np.quantile(extents, config.size_check_quantile) < bar and weighted < bar:
         return float(np.quantile(extents, config.size_landing))
     return None
 
@@ -167,8 +176,7 @@ def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | 
     crop together and pieces read as large as the size). A second landing in a row (down, then down again)
     stops at the size before the first: isolated crops are whole after one landing. A correction that turns
     back from the previous one (up then down, or down then up) is halved in log-size: the size is then
-    bracketed, and each correction overshoots (pieces are corrected by their ratio squared, merges land on
-    the smallest instances).
+    bracketed (merges land on the smallest instances, which can overshoot).
     """
     last = len(passes) - 1
     if last >= 1:
