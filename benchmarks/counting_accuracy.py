@@ -21,7 +21,10 @@ Generated scenes are rendered once with exact masks (cached in ``--cache-dir``);
 masks come from the generator's own noise model (``apply_mask_noise``, seeded per scene, view and
 preset). Their ground-truth surface clouds stand in for NeRF exports; ``--degradations nerf`` also makes
 them messier the way NeRF exports are (points through the surface thickness, uneven density, holes on
-the undersides, crop points leaking onto touching leaves, floaters).
+the undersides, crop points leaking onto touching leaves, floaters). Two mask degradations apply to every
+split, blender-dev included: ``masks-x2`` upsamples every mask twofold (nearest; the cameras scaled alike, so
+480x360 cases read as 960x720 ones with footprints and boundary noise twice as many pixels across) and
+``masks-every5`` keeps the masks of every fifth view only (sparse masks, as issue 7 measures them).
 """
 
 from __future__ import annotations
@@ -48,6 +51,9 @@ from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, SceneConfig, apply_mask_noise, generate_scene, read_points
 
 PRESETS = ("clean", "moderate", "severe", "oversplit")
+DEGRADATIONS = {"none": "ground-truth surfaces", "nerf": "NeRF-like",
+                "masks-x2": "ground-truth surfaces, masks upsampled x2", "masks-every5": "ground-truth surfaces, every 5th view masked"}
+"""Name -> how the clouds and masks are given (``nerf`` needs a generated scene's instance ids)."""
 BLENDER_DEV = Path(__file__).resolve().parents[2] / "shared" / "data" / "blender-dev"
 
 
@@ -108,19 +114,33 @@ def blender_cases() -> list[tuple[str, str]]:
     return out
 
 
-def load_blender(name: str) -> Case:
+def load_blender(name: str, degradation: str = "none") -> Case:
     folder = BLENDER_DEV / name
     scene = load_scene(folder)
     views = scene.masked_views
     preset = preset_of(name)
     poses = np.stack([v.camera.camera_to_world for v in scene.views])
-    return Case(
+    return degraded_masks(Case(
         name=name, split="blender-dev", truth=json.loads((folder / "gt.json").read_text())["count"],
         crop=np.asarray(o3d.io.read_point_cloud(str(folder / "crop.ply")).points),
         env=np.asarray(o3d.io.read_point_cloud(str(folder / "env.ply")).points),
         cameras=[v.camera for v in views], masks={preset: [v.load_mask for v in views]},
         scale=normalisation_scale(poses, scene.metadata),
-    )
+    ), degradation)
+
+
+def degraded_masks(case: Case, degradation: str) -> Case:
+    """``case`` with the mask degradation applied (``masks-x2``, ``masks-every5``); others return it as is."""
+    if degradation == "masks-every5":
+        keep = range(0, len(case.cameras), 5)
+        return replace(case, cameras=[case.cameras[j] for j in keep],
+                       masks={p: [m[j] for j in keep] for p, m in case.masks.items()})
+    if degradation == "masks-x2":
+        def upsampled(mask) -> Callable[[], np.ndarray]:
+            return lambda: np.repeat(np.repeat(mask() if callable(mask) else mask, 2, axis=0), 2, axis=1)
+        return replace(case, cameras=[c.scaled(2.0) for c in case.cameras],
+                       masks={p: [upsampled(m) for m in ms] for p, ms in case.masks.items()})
+    return case
 
 
 def ensure_scene(cache: Path, spec: Spec) -> Path:
@@ -147,11 +167,11 @@ def load_generated(cache: Path, spec: Spec, presets: tuple[str, ...], degradatio
     if degradation == "nerf":
         crop, env = nerf_like(crop, crop_inst, env, env_inst, spec.config.seed)
     poses = np.stack([v.camera.camera_to_world for v in scene.views])
-    return Case(
+    return degraded_masks(Case(
         name=spec.name, split=spec.split, truth=json.loads((root / "ground_truth.json").read_text())["count"],
         crop=crop, env=env, cameras=[v.camera for v in scene.views], masks=masks,
         scale=normalisation_scale(poses, scene.metadata),
-    )
+    ), degradation)
 
 
 def nerf_like(
@@ -186,7 +206,7 @@ def nerf_like(
 def run_case(task: tuple) -> list[dict]:
     """Every (preset, config) count of one case; configs are (name, CountingConfig, diameter factor or None)."""
     cache, kind, spec, presets, degradation, configs = task
-    case = load_blender(spec) if kind == "blender" else load_generated(Path(cache), spec, presets, degradation)
+    case = load_blender(spec, degradation) if kind == "blender" else load_generated(Path(cache), spec, presets, degradation)
     rows = []
     for preset, masks in case.masks.items():
         estimated = None
@@ -222,13 +242,13 @@ def table(rows: list[dict], names: list[str]) -> str:
     stats = summarise(rows)
     lines = []
     for split in ("dev", "blender-dev", "test"):
-        for degradation in ("none", "nerf"):
+        for degradation in DEGRADATIONS:
             cells = {k: v for k, v in stats.items() if k[0] == split and k[1] == degradation}
             if not cells:
                 continue
             presets = [p for p in PRESETS if any(k[2] == p for k in cells)]
             n = {p: max(v[3] for k, v in cells.items() if k[2] == p) for p in presets}
-            lines += ["", f"**{split}** scenes, clouds: {'ground-truth surfaces' if degradation == 'none' else 'NeRF-like'}"
+            lines += ["", f"**{split}** scenes, clouds: {DEGRADATIONS[degradation]}"
                       " | MAPE % (RMSE) [bias %]", "",
                       "| config | " + " | ".join(f"{p} (n={n[p]})" for p in presets) + " |",
                       "|---|" + "---|" * len(presets)]
@@ -291,7 +311,8 @@ def main() -> None:
     parser.add_argument("--splits", nargs="+", default=["dev", "blender-dev"], choices=("dev", "blender-dev", "test"))
     parser.add_argument("--variants", nargs="+", default=["cropnerf+", "full", "baseline"], choices=VARIANTS)
     parser.add_argument("--presets", nargs="+", choices=PRESETS, help="mask presets (default: all; sweeps: moderate)")
-    parser.add_argument("--degradations", nargs="+", default=["none"], choices=("none", "nerf"))
+    parser.add_argument("--degradations", nargs="+", default=["none"], choices=tuple(DEGRADATIONS),
+                        help="how clouds and masks are given (nerf: generated scenes only)")
     parser.add_argument("--scenes", nargs="*", help="only these scene or case names")
     sweep = parser.add_mutually_exclusive_group()
     sweep.add_argument("--sensitivity", action="store_true", help="each parameter at 0.7 and 1.3 x its default")
@@ -321,7 +342,8 @@ def main() -> None:
     for spec in specs:  # render missing scenes first, one at a time (rendering uses both cores)
         ensure_scene(args.cache_dir, spec)
     tasks = [(str(args.cache_dir), "generated", s, presets, d, configs) for s in specs for d in degradations]
-    tasks += [(str(args.cache_dir), "blender", n, presets, "none", configs) for n in blender]
+    tasks += [(str(args.cache_dir), "blender", n, presets, d, configs) for n in blender for d in degradations
+              if d != "nerf"]
     rows = map_cases(run_case, tasks, args.workers, lambda r: f"{r['split']:12s} {r['scene']:24s} {r['preset']:9s} "
                      f"{r['config']:28s} truth {r['truth']:4d} count {r['count']:4d}")
     config_names = [n for n, _, _ in configs]
