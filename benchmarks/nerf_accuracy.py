@@ -15,6 +15,8 @@ path; writes ``nerf_accuracy.md`` and ``nerf_accuracy.json`` into
     python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy --only cotton-20 apple
     python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy --only none \\
         --scene ../shared/data/blender-dev/rgb_cotton_42_moderate                      # an existing scene
+    python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy-cf25 --only cotton-20 \
+        --train-args="--pipeline.datamanager.pixel-sampler.crop-fraction 0.25"         # a preset option changed
 
 Each CPU training run takes about ten minutes on 2 cores; finished runs in
 ``--work`` are reused.
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -93,15 +96,15 @@ def reference_clouds(scene: Path) -> tuple[Path, Path] | None:
     return None
 
 
-def evaluate(name: str, scene: Path, work: Path) -> list[dict]:
-    """Train, count both ways and score one scene; one row per path."""
+def evaluate(name: str, scene: Path, work: Path, train_args: list[str]) -> list[dict]:
+    """Train (the preset, ``train_args`` appended), count both ways and score one scene; one row per path."""
     folder = work / name
     folder.mkdir(parents=True, exist_ok=True)
     config = folder / "outputs" / scene.name / "cropnerf-cpu" / "run" / "config.yml"
     train_s = 0.0
     if not list((config.parent / "nerfstudio_models").glob("step-*.ckpt")):
         train_s = run(["ns-train", "cropnerf-cpu", "--data", str(scene), "--vis", "tensorboard", "--output-dir",
-                       "outputs", "--timestamp", "run", "--machine.seed", "0"], folder, folder / "train.log", 7200)
+                       "outputs", "--timestamp", "run", "--machine.seed", "0", *train_args], folder, folder / "train.log", 7200)
     count_s = run(["ns-cropcount", "--load-config", str(config), "--output-dir", str(folder / "nerf")], folder,
                   folder / "count_nerf.log", 3600)
     paths = [("NeRF (--load-config)", folder / "nerf", train_s, count_s)]
@@ -147,17 +150,20 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", help="generated scenes to run (names of scene_specs(); 'none' for none)")
     parser.add_argument("--scene", type=Path, nargs="*", default=[], help="existing scenes to add")
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--train-args", default="",
+                        help="ns-train options appended to the preset's, one string (--train-args=\"...\"); use a --work of their own")
     args = parser.parse_args()
+    train_args = shlex.split(args.train_args)
     specs = [s for s in scene_specs() if args.only is None or s.name in args.only]
     rows = []
     for spec in specs:
         scene = args.work / "scenes" / spec.name
         if not (scene / "ground_truth.json").is_file():
             generate_scene(scene, spec.config, overwrite=True)
-        rows += evaluate(spec.name, scene, args.work.absolute())
+        rows += evaluate(spec.name, scene, args.work.absolute(), train_args)
     for scene in args.scene:
-        rows += evaluate(scene.name, scene.absolute(), args.work.absolute())
-    write_results(rows, args.results, "python benchmarks/nerf_accuracy.py " + " ".join(sys.argv[1:]))
+        rows += evaluate(scene.name, scene.absolute(), args.work.absolute(), train_args)
+    write_results(rows, args.results, "python benchmarks/nerf_accuracy.py " + shlex.join(sys.argv[1:]))
 
 
 if __name__ == "__main__":
