@@ -16,6 +16,7 @@ from cropnerf_ns.counting.merge import (
     signed_label_propagation,
 )
 from cropnerf_ns.counting.partition import local_spacing, point_spacing
+from cropnerf_ns.counting.refine import drop_sparse_instances
 from cropnerf_ns.counting.raster import Grid, project, splat
 from cropnerf_ns.data.cameras import Camera
 
@@ -270,3 +271,31 @@ def test_footprints_are_capped_by_the_config_not_by_hidden_constants():
     for cap in (2, 5):
         _, cells, dist = splat(grid, uv, np.array([30.0]), cap)
         assert dist.max() <= cap and len(cells) == pytest.approx(np.pi * cap**2, rel=0.35)
+
+
+def test_instances_holding_a_sliver_of_the_median_instances_points_are_not_counted():
+    # three crops of 6 cm and a fourth of 1.8 cm, masked like the others (a floater or shred of a NeRF cloud
+    # reads so: the masks keep it, its points are few): 113 points against 1256 each, under 0.1 of the median
+    radii = [RADIUS, RADIUS, RADIUS, 0.009]
+    centers = [(0, 0, 0), (0.1, 0, 0), (-0.1, 0.02, 0), (0, 0.1, 0.02)]
+    rng = np.random.default_rng(0)
+    crop = np.concatenate([sphere_points(c, r, SPACING, rng) for c, r in zip(centers, radii)])
+    cams = ring_cameras(16, 0.6, 0.15, width=160, height_px=120)
+    masks = [render_mask(c, centers, radii, ())[0] for c in cams]
+    assert count_instances(crop, crop, cams, masks, CountingConfig(min_instance_points=1e-6)).count == 4
+    result = count_instances(crop, crop, cams, masks, CountingConfig())
+    assert result.count == 3
+    assert (result.labels[-113:] == -1).mean() > 0.9
+    # a crop of 2.4 cm (201 points, 0.16 of the median) is counted
+    radii[3] = 0.012
+    crop = np.concatenate([sphere_points(c, r, SPACING, rng) for c, r in zip(centers, radii)])
+    masks = [render_mask(c, centers, radii, ())[0] for c in cams]
+    assert count_instances(crop, crop, cams, masks, CountingConfig()).count == 4
+
+
+def test_drop_sparse_instances_keeps_the_other_instances_and_the_unlabelled_points():
+    labels = np.repeat([0, 1, 2, -1, 3], [100, 90, 5, 3, 120])
+    out = drop_sparse_instances(labels, 0.1)
+    assert set(np.unique(out)) == {-1, 0, 1, 3}
+    assert (out == -1).sum() == 8
+    assert np.array_equal(drop_sparse_instances(np.full(4, -1), 0.1), np.full(4, -1))

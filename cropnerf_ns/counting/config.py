@@ -34,7 +34,7 @@ PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 
 FRACTIONS: tuple[str, ...] = (
     "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership",
-    "min_seen_area",
+    "min_seen_area", "min_instance_points",
 )
 """Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px")
@@ -185,6 +185,14 @@ class CountingConfig:
     """An instance covers, in some view, at least this share of the crop seen under its mask region."""
     min_seen_area: float = 0.2
     """... and shows there at least this share of the area of an instance of diameter d."""
+    min_instance_points: float = 0.1
+    """An instance holding fewer points than this share of the median instance's is a floater or a shred, not
+    a crop: it is dropped, before the size check reads the partition, whose lower extent quantiles it would pull
+    down (a landing that then cuts crops). NeRF clouds hold such instances of 2 to 22 points beside crops of a
+    median 130 to 190 (isolated points splat large footprints, so the masks alone keep them); the smallest crop
+    of five fresh NeRF-path trainings held 0.13 of the median (a hidden apple). A crop a third of the others'
+    diameter (a tenth of their surface points) is not counted either. On dev and blender-dev it moved 16 of 71
+    points-mode counts by 1 or 2, 11 toward the truth, and one NeRF-like count from 38 to 19 of 20."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -50,6 +50,9 @@ scale-free and with no per-crop parameter:
    community of the supercluster that owns no mask region (a piece of a cut
    above all) joins its most affine neighbour. The span limit of step 3 moves
    with the size estimate; the shape does not.
+7. *Slivers*: an instance holding a small share of the median instance's
+   points (``min_instance_points``; floaters and shreds of NeRF clouds, which
+   the masks keep) is dropped, before the size check reads the partition.
 
 Every value that can change a count is a field of :class:`CountingConfig`.
 """
@@ -78,7 +81,7 @@ from cropnerf_ns.counting.partition import (
     superclusters,
     voxel_subclusters,
 )
-from cropnerf_ns.counting.refine import attach_unowned, resolve_fragments
+from cropnerf_ns.counting.refine import attach_unowned, drop_sparse_instances, resolve_fragments
 from cropnerf_ns.counting.shape import split_elongated
 from cropnerf_ns.counting.size import (
     corrected_size,
@@ -289,7 +292,14 @@ def _partition(
             pieces = attach_unowned(pieces, members, evidence, affinity, centroids[members], diameter, config)
         next_id = _place(community, members, local, next_id)
         next_cut = _place(cut, members, pieces, next_cut)
-    return community[sub], cut[sub], num_super, num_sub
+    if config.variant != "cropnerf+":
+        return community[sub], cut[sub], num_super, num_sub
+    return (
+        drop_sparse_instances(community[sub], config.min_instance_points),
+        drop_sparse_instances(cut[sub], config.min_instance_points),
+        num_super,
+        num_sub,
+    )
 
 
 def _place(community: np.ndarray, members: np.ndarray, local: np.ndarray, first: int) -> int:

@@ -1,4 +1,5 @@
-"""cropnerf+ steps 4 and 5: after the partition of a supercluster, drop what no mask shows and join the pieces.
+"""cropnerf+ steps 4, 5 and 7: after the partition of a supercluster, drop what no mask shows and join the pieces;
+after the whole partition, drop the slivers.
 
 Works on one supercluster's communities (``local``, -1 = dropped) with its
 subclusters' evidence and signed affinity; lengths are in the clouds' units,
@@ -138,3 +139,14 @@ def compact_communities(local: np.ndarray) -> np.ndarray:
     if keep.any():
         out[keep] = np.unique(local[keep], return_inverse=True)[1].reshape(-1)
     return out
+
+
+def drop_sparse_instances(labels: np.ndarray, min_share: float) -> np.ndarray:
+    """Instance per point (``labels``, -1 = none) with every instance holding fewer than ``min_share`` times the
+    median instance's points set to -1 (floaters and shreds: a share of a count, so scale-free)."""
+    kept = labels >= 0
+    if not kept.any():
+        return labels
+    ids, sizes = np.unique(labels[kept], return_counts=True)
+    sparse = ids[sizes < min_share * np.median(sizes)]
+    return np.where(np.isin(labels, sparse), -1, labels)
