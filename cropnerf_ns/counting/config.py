@@ -192,7 +192,7 @@ class CountingConfig:
     median 130 to 190 (isolated points splat large footprints, so the masks alone keep them); the smallest crop
     of five fresh NeRF-path trainings held 0.13 of the median (a hidden apple). A crop a third of the others'
     diameter (a tenth of their surface points) is not counted either. On dev and blender-dev it moved 16 of 71
-    points-mode counts by 1 or 2, 11 toward the truth, and one NeRF-like count from 38 to 19 of 20."""
+    points-mode counts, 11 toward the truth: a NeRF-like one from 38 to 19 of 20, the others by 1 or 2."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
