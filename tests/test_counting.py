@@ -275,17 +275,19 @@ def test_footprints_are_capped_by_the_config_not_by_hidden_constants():
 
 def test_instances_holding_a_sliver_of_the_median_instances_points_are_not_counted():
     # three crops of 6 cm and a fourth of 1.8 cm, masked like the others (a floater or shred of a NeRF cloud
-    # reads so: the masks keep it, its points are few): 113 points against 1256 each, under 0.1 of the median
+    # reads so: the masks keep it, its points are few): about 110 points against 1250 each, under 0.1 of them
     radii = [RADIUS, RADIUS, RADIUS, 0.009]
     centers = [(0, 0, 0), (0.1, 0, 0), (-0.1, 0.02, 0), (0, 0.1, 0.02)]
     rng = np.random.default_rng(0)
-    crop = np.concatenate([sphere_points(c, r, SPACING, rng) for c, r in zip(centers, radii)])
+    parts = [sphere_points(c, r, SPACING, rng) for c, r in zip(centers, radii)]
+    assert len(parts[3]) < 0.1 * len(parts[0])
+    crop = np.concatenate(parts)
     cams = ring_cameras(16, 0.6, 0.15, width=160, height_px=120)
     masks = [render_mask(c, centers, radii, ())[0] for c in cams]
     assert count_instances(crop, crop, cams, masks, CountingConfig(min_instance_points=1e-6)).count == 4
     result = count_instances(crop, crop, cams, masks, CountingConfig())
     assert result.count == 3
-    assert (result.labels[-113:] == -1).mean() > 0.9
+    assert (result.labels[-len(parts[3]):] == -1).mean() > 0.9
     # a crop of 2.4 cm (201 points, 0.16 of the median) is counted
     radii[3] = 0.012
     crop = np.concatenate([sphere_points(c, r, SPACING, rng) for c, r in zip(centers, radii)])
