@@ -51,8 +51,12 @@ from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.synthetic import MASK_NOISE_PRESETS, SceneConfig, apply_mask_noise, generate_scene, read_points
 
 PRESETS = ("clean", "moderate", "severe", "oversplit")
-DEGRADATIONS = {"none": "ground-truth surfaces", "nerf": "NeRF-like",
-                "masks-x2": "ground-truth surfaces, masks upsampled x2", "masks-every5": "ground-truth surfaces, every 5th view masked"}
+DEGRADATIONS = {
+    "none": "ground-truth surfaces",
+    "nerf": "NeRF-like",
+    "masks-x2": "ground-truth surfaces, masks upsampled x2",
+    "masks-every5": "ground-truth surfaces, every 5th view masked",
+}
 """Name -> how the clouds and masks are given (``nerf`` needs a generated scene's instance ids)."""
 BLENDER_DEV = Path(__file__).resolve().parents[2] / "shared" / "data" / "blender-dev"
 
@@ -206,7 +210,10 @@ def nerf_like(
 def run_case(task: tuple) -> list[dict]:
     """Every (preset, config) count of one case; configs are (name, CountingConfig, diameter factor or None)."""
     cache, kind, spec, presets, degradation, configs = task
-    case = load_blender(spec, degradation) if kind == "blender" else load_generated(Path(cache), spec, presets, degradation)
+    if kind == "blender":
+        case = load_blender(spec, degradation)
+    else:
+        case = load_generated(Path(cache), spec, presets, degradation)
     rows = []
     for preset, masks in case.masks.items():
         estimated = None

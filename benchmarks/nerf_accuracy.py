@@ -15,7 +15,7 @@ path; writes ``nerf_accuracy.md`` and ``nerf_accuracy.json`` into
     python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy --only cotton-20 apple
     python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy --only none \\
         --scene ../shared/data/blender-dev/rgb_cotton_42_moderate                      # an existing scene
-    python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy-cf25 --only cotton-20 \
+    python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy-cf25 --only cotton-20 \\
         --train-args="--pipeline.datamanager.pixel-sampler.crop-fraction 0.25"         # a preset option changed
 
 Each CPU training run takes about ten minutes on 2 cores; finished runs in
@@ -104,7 +104,8 @@ def evaluate(name: str, scene: Path, work: Path, train_args: list[str]) -> list[
     train_s = 0.0
     if not list((config.parent / "nerfstudio_models").glob("step-*.ckpt")):
         train_s = run(["ns-train", "cropnerf-cpu", "--data", str(scene), "--vis", "tensorboard", "--output-dir",
-                       "outputs", "--timestamp", "run", "--machine.seed", "0", *train_args], folder, folder / "train.log", 7200)
+                       "outputs", "--timestamp", "run", "--machine.seed", "0", *train_args],
+                      folder, folder / "train.log", 7200)
     count_s = run(["ns-cropcount", "--load-config", str(config), "--output-dir", str(folder / "nerf")], folder,
                   folder / "count_nerf.log", 3600)
     paths = [("NeRF (--load-config)", folder / "nerf", train_s, count_s)]
@@ -151,7 +152,8 @@ def main() -> None:
     parser.add_argument("--scene", type=Path, nargs="*", default=[], help="existing scenes to add")
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--train-args", default="",
-                        help="ns-train options appended to the preset's, one string (--train-args=\"...\"); use a --work of their own")
+                        help="ns-train options appended to the preset's, one string (--train-args=\"...\");"
+                             " use a --work of their own")
     args = parser.parse_args()
     train_args = shlex.split(args.train_args)
     specs = [s for s in scene_specs() if args.only is None or s.name in args.only]
