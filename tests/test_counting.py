@@ -301,3 +301,30 @@ def test_drop_sparse_instances_keeps_the_other_instances_and_the_unlabelled_poin
     assert set(np.unique(out)) == {-1, 0, 1, 3}
     assert (out == -1).sum() == 8
     assert np.array_equal(drop_sparse_instances(np.full(4, -1), 0.1), np.full(4, -1))
+
+
+def test_adjacent_communities_join_unless_the_masks_disagree_beyond_the_floor():
+    """Two halves of a crop with a trace of disagreement (a rim cell under a neighbour's label) join; halves
+    with real evidence against each other stay apart; a floor of 0 is the old rule (any negative sum splits)."""
+    from cropnerf_ns.counting.evidence import Evidence
+    from cropnerf_ns.counting.refine import resolve_fragments
+
+    n = 6
+    centroids = np.c_[np.arange(n) * 0.3, np.zeros(n), np.zeros(n)]  # one diameter is 1; span 1.5 < max_span
+    local = np.repeat([0, 1], 3)
+    ones = np.full((1, n), 100, dtype=np.int32)
+    evidence = Evidence(projected=ones, visible=ones, label=np.ones((1, n), dtype=np.int32), label_area=ones,
+                        region_area=np.full((1, n), 600, dtype=np.int32),
+                        region_diameter=np.ones((1, n), dtype=np.float32), cell_size=np.array([0.1]))
+
+    def joined(per_pair: float, floor: float) -> int:
+        affinity = np.where(local[:, None] == local[None], 1.0, per_pair)
+        np.fill_diagonal(affinity, 0.0)
+        out = resolve_fragments(local.copy(), np.arange(n), evidence, affinity, centroids, 1.0,
+                                CountingConfig(min_disagreement=floor))
+        return len(np.unique(out[out >= 0]))
+
+    assert joined(-0.001, 0.005) == 1
+    assert joined(-0.02, 0.005) == 2
+    assert joined(-0.001, 0.0) == 2
+    assert joined(0.0, 0.0) == 1

@@ -37,7 +37,7 @@ FRACTIONS: tuple[str, ...] = (
     "min_seen_area", "min_instance_points",
 )
 """Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
-_NON_NEGATIVE = ("depth_tolerance", "boundary_px")
+_NON_NEGATIVE = ("depth_tolerance", "boundary_px", "min_disagreement")
 _AT_LEAST_ONE = (
     "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes",
     "footprint_cap", "max_footprint_cells",
@@ -179,6 +179,12 @@ class CountingConfig:
     to hold a few of its 10 to 30 centroids."""
     adjacency: float = 1.5
     """Communities are adjacent when subcluster centroids of both lie within this many subcluster sides."""
+    min_disagreement: float = 0.005
+    """Evidence against joining two adjacent communities, in full votes per pair of their subclusters (one view
+    where both of a pair are wholly visible under different labels votes -1): below it the masks are taken to say
+    nothing. With few masked views a crop's halves are rarely seen together and keep only the votes of the rim
+    cells a neighbour's mask covers: -0.0005 to -0.0016 per pair on blender-dev with every 5th view masked, where
+    the distinct neighbours whose union fits ``max_span`` read -0.09 or less (-0.019 or less with every view)."""
     min_support: float = 0.25
     """A community whose visible area lies on crop masks less than this share is not a crop (floaters, leaks)."""
     min_ownership: float = 0.5

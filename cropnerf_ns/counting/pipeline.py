@@ -38,7 +38,10 @@ scale-free and with no per-crop parameter:
    ``2 d`` across).
 4. *Mask support*: communities seen mostly off the masks (floaters, leaks onto
    leaves) are dropped; adjacent communities with no evidence against each
-   other are joined while they fit in one instance.
+   other (a trace below ``min_disagreement`` votes per pair of their
+   subclusters is none: with few masked views a crop's halves share only the
+   votes of rim cells under a neighbour's mask) are joined while they fit in
+   one instance.
 5. *Ownership*: a real instance covers, in some view, most of the crop seen
    under its mask region (and a fair share of an instance's area); pieces of
    an instance (a subcluster across a contact, rim points with a neighbour's

@@ -22,9 +22,10 @@ def resolve_fragments(
 
     Communities seen mostly off the masks are dropped; then adjacent communities
     (subcluster centroids within ``adjacency`` subcluster sides) with no evidence against
-    each other (summed affinity >= 0) are joined, most affine first, while their
-    union fits in one instance (``max_span``). Communities never seen in any
-    masked view that joined nothing are dropped (no mask can count them).
+    each other (summed affinity at least ``-min_disagreement`` per pair of their
+    subclusters) are joined, most affine first, while their union fits in one
+    instance (``max_span``). Communities never seen in any masked view that joined
+    nothing are dropped (no mask can count them).
     """
     n_comm = int(local.max()) + 1
     onehot = np.zeros((len(local), n_comm))
@@ -35,12 +36,15 @@ def resolve_fragments(
     side = config.subcluster_size * diameter
     alive = ~seen | (labelled >= config.min_support * visible)
     comm_affinity = onehot.T @ affinity @ onehot
+    sizes = onehot.sum(axis=0)
+    pairs = np.outer(sizes, sizes)
     dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
     near = _group_reduce(dist, local, np.minimum)
     far = _group_reduce(dist, local, np.maximum)
     while True:
         ok = alive[:, None] & alive[None] & ~np.eye(n_comm, dtype=bool)
-        ok &= (near <= config.adjacency * side) & (far <= config.max_span * diameter) & (comm_affinity >= 0)
+        ok &= (near <= config.adjacency * side) & (far <= config.max_span * diameter)
+        ok &= comm_affinity >= -config.min_disagreement * pairs
         if not ok.any():
             break
         score = np.where(ok, comm_affinity, -np.inf)
@@ -49,6 +53,8 @@ def resolve_fragments(
         local[local == b] = a
         comm_affinity[a] += comm_affinity[b]
         comm_affinity[:, a] += comm_affinity[:, b]
+        sizes[a] += sizes[b]
+        pairs = np.outer(sizes, sizes)
         near[a] = near[:, a] = np.minimum(near[a], near[b])
         far[a] = far[:, a] = np.maximum(far[a], far[b])
         seen[a] |= seen[b]
