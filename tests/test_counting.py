@@ -7,7 +7,7 @@ import pytest
 
 from counting_scenes import render_mask, ring_cameras, sphere_points, wall_points
 from cropnerf_ns.counting import CountingConfig, CountingError, count_instances
-from cropnerf_ns.counting.evidence import Blocks, Clouds, rasterise_view, subcluster_areas
+from cropnerf_ns.counting.evidence import Blocks, Clouds, Evidence, rasterise_view, subcluster_areas
 from cropnerf_ns.counting.merge import (
     greedy_additive_contraction,
     partition_objective,
@@ -16,7 +16,7 @@ from cropnerf_ns.counting.merge import (
     signed_label_propagation,
 )
 from cropnerf_ns.counting.partition import local_spacing, point_spacing
-from cropnerf_ns.counting.refine import drop_sparse_instances
+from cropnerf_ns.counting.refine import drop_sparse_instances, resolve_fragments
 from cropnerf_ns.counting.raster import Grid, project, splat
 from cropnerf_ns.data.cameras import Camera
 
@@ -306,9 +306,6 @@ def test_drop_sparse_instances_keeps_the_other_instances_and_the_unlabelled_poin
 def test_adjacent_communities_join_unless_the_masks_disagree_beyond_the_floor():
     """Two halves of a crop with a trace of disagreement (a rim cell under a neighbour's label) join; halves
     with real evidence against each other stay apart; a floor of 0 is the old rule (any negative sum splits)."""
-    from cropnerf_ns.counting.evidence import Evidence
-    from cropnerf_ns.counting.refine import resolve_fragments
-
     n = 6
     centroids = np.c_[np.arange(n) * 0.3, np.zeros(n), np.zeros(n)]  # one diameter is 1; span 1.5 < max_span
     local = np.repeat([0, 1], 3)

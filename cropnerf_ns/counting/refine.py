@@ -37,14 +37,13 @@ def resolve_fragments(
     alive = ~seen | (labelled >= config.min_support * visible)
     comm_affinity = onehot.T @ affinity @ onehot
     sizes = onehot.sum(axis=0)
-    pairs = np.outer(sizes, sizes)
     dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
     near = _group_reduce(dist, local, np.minimum)
     far = _group_reduce(dist, local, np.maximum)
     while True:
         ok = alive[:, None] & alive[None] & ~np.eye(n_comm, dtype=bool)
         ok &= (near <= config.adjacency * side) & (far <= config.max_span * diameter)
-        ok &= comm_affinity >= -config.min_disagreement * pairs
+        ok &= comm_affinity >= -config.min_disagreement * np.outer(sizes, sizes)
         if not ok.any():
             break
         score = np.where(ok, comm_affinity, -np.inf)
@@ -54,7 +53,6 @@ def resolve_fragments(
         comm_affinity[a] += comm_affinity[b]
         comm_affinity[:, a] += comm_affinity[:, b]
         sizes[a] += sizes[b]
-        pairs = np.outer(sizes, sizes)
         near[a] = near[:, a] = np.minimum(near[a], near[b])
         far[a] = far[:, a] = np.maximum(far[a], far[b])
         seen[a] |= seen[b]
