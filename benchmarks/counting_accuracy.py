@@ -9,7 +9,8 @@
 Three splits:
 
 - ``dev``: scenes from :mod:`cropnerf_ns.synthetic` (our generator and noise model: lobed cotton, oblate
-  apples, pears, spheres, trees, several resolutions and camera paths). Looked at while designing.
+  apples, pears, spheres, elongated fruit, trees, several resolutions and camera paths). Looked at while
+  designing.
 - ``blender-dev``: the points-mode cases of ``../shared/data/blender-dev`` (another renderer, other crop
   meshes, another mask-noise model; the preset is the case's suffix, ``rgb_cotton_42_moderate`` counts as
   moderate). Looked at while designing.
@@ -77,6 +78,7 @@ DEV_SPECS = (
     Spec("dev-apple-11", "dev", SceneConfig(crop="apple", seed=11)),
     Spec("dev-pear-11", "dev", SceneConfig(crop="pear", seed=11, camera_path="ring")),
     Spec("dev-generic-11", "dev", SceneConfig(crop="generic", seed=11, num_instances=30, camera_path="hemisphere")),
+    Spec("dev-generic-12", "dev", SceneConfig(crop="generic", crop_shape="elongated", seed=12)),
     Spec("dev-apple-tree-11", "dev", SceneConfig(crop="apple", plant="tree", seed=11)),
 )
 TEST_SPECS = (
@@ -226,7 +228,8 @@ def run_case(task: tuple) -> list[dict]:
             result = count_instances(case.crop, case.env, case.cameras, masks, config, case.scale)
             rows.append(dict(scene=case.name, split=case.split, preset=preset, degradation=degradation,
                              config=name, truth=case.truth, count=result.count,
-                             diameter=result.instance_diameter, seconds=time.perf_counter() - start))
+                             diameter=result.instance_diameter, elongation=result.elongation,
+                             seconds=time.perf_counter() - start))
     return rows
 
 

@@ -51,19 +51,22 @@ def ring_cameras(n: int, radius: float, height: float, target=(0, 0, 0), width=1
     return cams
 
 
-def render_mask(camera: Camera, centers, radii, walls=()) -> tuple[np.ndarray, np.ndarray]:
+def render_mask(camera: Camera, centers, radii, walls=(), stretches=None) -> tuple[np.ndarray, np.ndarray]:
     """Exact instance mask by ray casting: ``(labels (H, W) int32 with sphere i as i + 1, hit sphere index or -1)``.
 
-    ``walls`` are ``(center, half_width, half_height)`` of planes y = const that hide what lies behind them.
+    ``walls`` are ``(center, half_width, half_height)`` of planes y = const that hide what lies behind them;
+    ``stretches`` (one (3,) axis scale per sphere) make the spheres axis-aligned ellipsoids.
     """
     origins, dirs = camera.pixel_rays()
     best = np.full(len(dirs), np.inf)
     hit = np.full(len(dirs), -1)
-    for i, (c, r) in enumerate(zip(np.asarray(centers, float), radii)):
-        oc = origins - c
-        b = np.sum(oc * dirs, axis=1)
-        disc = b**2 - (np.sum(oc * oc, axis=1) - r**2)
-        t = -b - np.sqrt(np.maximum(disc, 0))
+    stretches = np.ones((len(radii), 3)) if stretches is None else np.asarray(stretches, float)
+    for i, (c, r, s) in enumerate(zip(np.asarray(centers, float), radii, stretches)):
+        oc, d = (origins - c) / s, dirs / s  # the ellipsoid is a sphere of radius r in these coordinates
+        a = np.sum(d * d, axis=1)
+        b = np.sum(oc * d, axis=1)
+        disc = b**2 - a * (np.sum(oc * oc, axis=1) - r**2)
+        t = (-b - np.sqrt(np.maximum(disc, 0))) / a
         ok = (disc > 0) & (t > 0) & (t < best)
         best[ok], hit[ok] = t[ok], i
     for center, hw, hh in walls:

@@ -317,7 +317,7 @@ def test_adjacent_communities_join_unless_the_masks_disagree_beyond_the_floor():
     def joined(per_pair: float, floor: float) -> int:
         affinity = np.where(local[:, None] == local[None], 1.0, per_pair)
         np.fill_diagonal(affinity, 0.0)
-        out = resolve_fragments(local.copy(), np.arange(n), evidence, affinity, centroids, 1.0,
+        out = resolve_fragments(local.copy(), np.arange(n), evidence, affinity, centroids, 1.0, 1.0,
                                 CountingConfig(min_disagreement=floor))
         return len(np.unique(out[out >= 0]))
 

@@ -107,3 +107,21 @@ def test_count_two_touching_crops_whose_masks_always_merge_with_a_size_too_large
     assert count_instances(crop, crop, cams, masks, config).count == 2
     assert count_instances(crop, crop, cams, masks, CountingConfig(instance_diameter=1.4 * D, size_passes=1,
                                                                    split_span=1e9)).count == 1
+
+
+def test_long_crops_are_not_cut_by_the_span_limit_and_round_ones_read_round():
+    """Crops five times longer than wide (cucumbers, okra) span about 2.5 d: the span limits grow with the
+    masks' elongation, and without that growth each crop comes apart."""
+    aspect = 5.0
+    stretch = np.array([aspect ** (2 / 3), aspect ** (-1 / 3), aspect ** (-1 / 3)])  # the volume of the ball
+    centers = [(-0.15, 0.0, 0.0), (0.0, 0.02, 0.06), (0.15, -0.02, -0.04)]
+    rng = np.random.default_rng(0)
+    crop = np.concatenate([c + sphere_points((0, 0, 0), RADIUS, SPACING, rng) * stretch for c in centers])
+    cams = ring_cameras(16, 0.7, 0.25)
+    masks = [render_mask(c, centers, [RADIUS] * 3, stretches=[stretch] * 3)[0] for c in cams]
+    result = count_instances(crop, crop, cams, masks)
+    assert result.elongation > 1.5 and result.count == 3
+    assert count_instances(crop, crop, cams, masks, CountingConfig(round_excess=1e9)).count > 6
+    round_crop = sphere_points((0, 0, 0), RADIUS, SPACING, rng)
+    round_masks = [render_mask(c, [(0, 0, 0)], [RADIUS])[0] for c in cams]
+    assert count_instances(round_crop, round_crop, cams, round_masks).elongation < 1.1

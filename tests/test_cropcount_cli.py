@@ -284,8 +284,9 @@ def test_a_landing_far_below_the_estimate_is_warned_of_with_a_command_that_count
                               instance_diameter=passes[-1], diameter_passes=passes)
 
     assert main(_args(scene, tmp_path / "default")) == 0
-    estimate = json.loads((tmp_path / "default" / "count.json").read_text())["parameters"]["instance_diameter_passes"]
-    estimate = estimate[0]
+    parameters = json.loads((tmp_path / "default" / "count.json").read_text())["parameters"]
+    estimate = parameters["instance_diameter_passes"][0]
+    assert 1.0 <= parameters["crop_elongation"] <= 1 + CountingConfig().round_excess  # round crops: spans in d
     out = tmp_path / "cropcount"
     out.mkdir()
     for name in ("crop.ply", "env.ply"):

@@ -236,7 +236,7 @@ def test_refuses_to_overwrite_and_leaves_nothing_half_written(tmp_path: Path) ->
     assert (target / "keep.txt").read_text() == "mine"
     with pytest.raises(ValueError, match="4:3"):
         generate_scene(tmp_path / "bad", replace(TINY, width=200, height=100))
-    with pytest.raises(ValueError, match="crop_shape must be auto or one of sphere, lobed, pear, oblate"):
+    with pytest.raises(ValueError, match="crop_shape must be auto or one of sphere, lobed, pear, oblate, elongated"):
         generate_scene(tmp_path / "bad", replace(TINY, crop_shape="cube"))
     with pytest.raises(ValueError, match="mask_noise must be one of"):
         generate_scene(tmp_path / "bad", replace(TINY, mask_noise="awful"))
@@ -303,6 +303,7 @@ def _shape_figures(shape: str, seed: int) -> dict[str, float]:
         ("lobed", (0.7, 0.9), (0.28, 0.45), (0.6, 0.85)),
         ("pear", (0.97, 1.0), (0.1, 0.35), (1.25, 1.6)),
         ("oblate", (0.97, 1.0), (0.55, 0.95), (0.7, 0.92)),
+        ("elongated", (0.97, 1.0), (0.03, 0.25), (2.0, 3.5)),
     ],
 )
 def test_crop_shapes_have_their_form(shape: str, solidity, ball, aspect) -> None:
@@ -313,7 +314,7 @@ def test_crop_shapes_have_their_form(shape: str, solidity, ball, aspect) -> None
         assert ball[0] <= f["ball"] <= ball[1], f
         assert aspect[0] - 0.01 <= f["aspect"] <= aspect[1] + 0.01, f
     spread = np.ptp([f["aspect"] for f in figures])
-    assert spread > (0.15 if shape in ("pear", "oblate") else 0.0), "aspects vary from crop to crop"
+    assert spread > (0.15 if shape in ("pear", "oblate", "elongated") else 0.0), "aspects vary from crop to crop"
 
 
 def test_lobed_bolls_have_three_to_five_locks_with_grooves() -> None:
@@ -323,7 +324,7 @@ def test_lobed_bolls_have_three_to_five_locks_with_grooves() -> None:
     assert min(_shape_figures(s, 0)["groove"] for s in ("sphere", "pear", "oblate")) > 0.9
     with pytest.raises(ValueError, match="unknown shape"):
         crop_mesh("cube", 0.05, np.random.default_rng(0))
-    assert set(SHAPES) == {"sphere", "lobed", "pear", "oblate"}
+    assert set(SHAPES) == {"sphere", "lobed", "pear", "oblate", "elongated"}
 
 
 @pytest.mark.parametrize("crop, shape, resolved", [("pear", "auto", "pear"), ("apple", "lobed", "lobed")])

@@ -34,10 +34,10 @@ PAPER_VARIANTS: tuple[str, ...] = VARIANTS[:-1]
 
 FRACTIONS: tuple[str, ...] = (
     "size_min_coverage", "size_max_blocked", "size_check_quantile", "size_landing", "min_support", "min_ownership",
-    "min_seen_area", "min_instance_points",
+    "min_seen_area", "min_instance_points", "elongation_quantile",
 )
 """Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
-_NON_NEGATIVE = ("depth_tolerance", "boundary_px", "min_disagreement")
+_NON_NEGATIVE = ("depth_tolerance", "boundary_px", "min_disagreement", "round_excess")
 _AT_LEAST_ONE = (
     "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes",
     "footprint_cap", "max_footprint_cells",
@@ -86,7 +86,8 @@ class CountingConfig:
     instance_diameter: float | None = None
     """A known crop diameter in the clouds' units (e.g. metres) instead of the estimate from the masks; None
     (the default) estimates it, so no crop needs it. Either is checked against the partition it cuts
-    (``size_tolerance``, ``size_pieces``, ``size_pieces_weighted``)."""
+    (``size_tolerance``, ``size_pieces``, ``size_pieces_weighted``); the masks measure the crop's elongation
+    either way (``round_excess``)."""
     size_views: int = 64
     """Masked views (evenly spread) whose mask regions are measured for the instance diameter: 64 views give
     hundreds of regions, enough for a steady median even when most are occluded or merged."""
@@ -158,12 +159,36 @@ class CountingConfig:
     """A larger region's same-label vote is scaled by ``(trusted_region d / D)^agreement_power`` (two merged
     crops then vote a third)."""
     max_span: float = 1.6
-    """The subcluster centroids of one instance lie within this many d (two touching crops span about 2 d)."""
+    """The subcluster centroids of one instance lie within this many crop lengths (d for round crops, more for
+    elongated ones: :func:`cropnerf_ns.counting.size.length_factor`; two touching round crops span about 2 d)."""
+    elongation_quantile: float = 0.25
+    """The crop's elongation is this quantile of the sizing mask regions' elongations (major-axis length over
+    equivalent diameter, :func:`cropnerf_ns.counting.evidence.region_elongation`): a low one, since merged
+    neighbours read long (two touching discs 1.5) and foreshortened long crops read short; most regions of a
+    cloud are single crops. It read 1.02 to 1.17 for round, lobed and pear-shaped crops under every mask
+    preset (dev and blender-dev), 1.23 to 1.39 for crops 2 to 3.5 times longer than wide (``dev-generic-12``,
+    ground-truth and NeRF-like clouds), lower under noisier masks, whose dilated and eroded boundaries and
+    halves round a long silhouette."""
+    round_excess: float = 0.15
+    """A crop whose elongation exceeds a disc's (1) by at most this share is round: every span limit is then in
+    d, as measured on round, lobed and pear-shaped crops; beyond it the limits grow with the crop's length
+    (``elongation_power``). Stated as the excess over a disc, the one shape whose elongation is known (a share
+    of the elongation itself would put the limit below any crop's at 0.7 times: at a limit of 0.805, every
+    round crop read long and ``apple_71_severe`` counted 47 of 158)."""
+    elongation_power: float = 1.667
+    """Crop length = d times ``(elongation / (1 + round_excess))^elongation_power`` (at least d), the unit of the
+    span limits. A crop ``a`` times longer than wide is ``a^(2/3)`` diameters long; seen at an angle t to its
+    axis its silhouette is ``sqrt(a^2 sin^2 t + cos^2 t)`` times longer than wide and reads the square root of
+    that as its elongation ``e``. Randomly oriented, the lower quartile of ``e`` is seen at ``cos t = 0.75``, so
+    ``e^4 = 0.44 a^2 + 0.56``, and the length grows as ``e`` to the power 1.56 to 1.73 for crops 2 to 3.5 times
+    longer than wide (``e`` 1.25 to 1.4): 5/3. (The side-on relation, 4/3, left ``dev-generic-12`` at 22 and 25
+    of 20 under severe and over-segmented masks, which round the silhouettes.) Without the length those crops
+    came apart (25 of 20 with exact masks)."""
     split_span: float = 1.0
-    """An instance whose subcluster centroids span more than this many d may be two crops (touching pairs span
-    1.5 to 2.3 true diameters on blender-dev, single crops 0.7 to 1.34; a size 1.4 times too large reads a pair
-    at 1.07 to 1.64 d, under ``max_span``): it is cut when it is also elongated (``max_elongation``). At
-    ``max_span`` or above no instance is long enough: the cuts are off."""
+    """An instance whose subcluster centroids span more than this many crop lengths may be two crops (touching
+    pairs span 1.5 to 2.3 true diameters on blender-dev, single crops 0.7 to 1.34; a size 1.4 times too large
+    reads a pair at 1.07 to 1.64 d, under ``max_span``): it is cut when it is also elongated
+    (``max_elongation``). At ``max_span`` or above no instance is long enough: the cuts are off."""
     max_elongation: float = 1.7
     """... beyond this ratio of its centroids' two largest principal extents (sqrt of the variances): single
     crops read at most 1.16 (round) and 1.56 (pears, 95th percentile) on blender-dev, touching pairs 1.58 to

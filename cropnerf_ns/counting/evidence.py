@@ -355,6 +355,35 @@ def mask_regions(
     return diameter, usable, blocked
 
 
+def region_elongation(view: ViewRaster) -> np.ndarray:
+    """How much longer each mask label's region of the view is than its equivalent disc, indexed by label.
+
+    The major-axis length ``4 sqrt(l1)`` over the equivalent diameter ``4 (l1 l2)^(1/4)`` of the region's
+    cells (``l1 >= l2``: the variances of their image coordinates along the principal axes, each cell counted
+    as a unit square), that is ``(l1 / l2)^(1/4)``: 1 for a disc, ``sqrt(a)`` for an ellipse ``a`` times longer
+    than wide, whatever its size. The mask's own cells, not the visible crop under them: holes of a NeRF cloud
+    do not make a round crop read long. NaN for labels without cells.
+    """
+    labels = view.labels.astype(np.int64)
+    span = int(labels.max(initial=0)) + 1
+    rows, cols = np.divmod(np.arange(len(labels)), view.grid.width)
+    count = np.bincount(labels, minlength=span).astype(np.float64)
+    has = count > 0
+    n = np.maximum(count, 1.0)
+
+    def moment(values: np.ndarray) -> np.ndarray:
+        return np.bincount(labels, weights=values, minlength=span) / n
+
+    mx, my = moment(cols.astype(np.float64)), moment(rows.astype(np.float64))
+    sxx = moment(cols.astype(np.float64) ** 2) - mx**2 + 1.0 / 12.0
+    syy = moment(rows.astype(np.float64) ** 2) - my**2 + 1.0 / 12.0
+    sxy = moment((rows * cols).astype(np.float64)) - mx * my
+    half_trace = 0.5 * (sxx + syy)
+    spread = np.sqrt(np.maximum(half_trace**2 - (sxx * syy - sxy**2), 0.0))
+    ratio = (half_trace + spread) / np.maximum(half_trace - spread, 1e-12)
+    return np.where(has, ratio**0.25, np.nan)
+
+
 def _ring_blocked(
     labels: np.ndarray, hidden_crop: np.ndarray, crop_depth: np.ndarray, front: np.ndarray, span: int
 ) -> np.ndarray:

@@ -34,8 +34,10 @@ scale-free and with no per-crop parameter:
    different-label vote counts fully.
 3. *Correlation clustering*: greedy additive edge contraction of the signed
    graph (instead of label propagation, which stops in local optima), never
-   joining subclusters more than ``max_span d`` apart (two touching crops are about
-   ``2 d`` across).
+   joining subclusters more than ``max_span`` crop lengths apart (two touching
+   round crops are about ``2 d`` across; the length is ``d`` for round crops and
+   grows with the elongation of the mask regions for long ones,
+   :func:`cropnerf_ns.counting.size.length_factor`).
 4. *Mask support*: communities seen mostly off the masks (floaters, leaks onto
    leaves) are dropped; adjacent communities with no evidence against each
    other (a trace below ``min_disagreement`` votes per pair of their
@@ -88,9 +90,10 @@ from cropnerf_ns.counting.refine import attach_unowned, drop_sparse_instances, r
 from cropnerf_ns.counting.shape import split_elongated
 from cropnerf_ns.counting.size import (
     corrected_size,
-    estimate_diameter,
+    estimate_size,
     extent_diameter,
     instance_extents,
+    length_factor,
     next_size,
 )
 from cropnerf_ns.data.cameras import Camera
@@ -139,6 +142,9 @@ class CountingResult:
     diameter_passes: tuple[float, ...] = ()
     """cropnerf+: the diameter of every partition, in order: the estimate from the masks (or
     ``config.instance_diameter``), then each size the previous partition's instances measured."""
+    elongation: float | None = None
+    """cropnerf+: the elongation of the crop's mask regions (1: round; span limits grow beyond
+    ``1 + round_excess``, :func:`cropnerf_ns.counting.size.length_factor`)."""
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -207,18 +213,19 @@ def count_instances(
     clouds = Clouds(
         points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
     )
-    diameter = None
+    diameter, elongation = None, 1.0
     if config.variant == "cropnerf+":
-        diameter = config.instance_diameter or estimate_diameter(
+        estimate = estimate_size(
             cameras, clouds, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report),
             semantic_only,
         )
+        diameter, elongation = config.instance_diameter or estimate.diameter, estimate.elongation
     passes: list[float] = []
     counts: list[int] = []
     partitions: list[tuple[np.ndarray, np.ndarray, int, int]] = []
     keep = 0
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
-        partitions.append(_partition(cameras, masks, clouds, eps, diameter, config, report))
+        partitions.append(_partition(cameras, masks, clouds, eps, diameter, elongation, config, report))
         if diameter is None:
             break
         passes.append(diameter)
@@ -247,26 +254,30 @@ def count_instances(
         total_subclusters=num_sub,
         instance_diameter=diameter,
         diameter_passes=tuple(passes),
+        elongation=elongation if config.variant == "cropnerf+" else None,
         warnings=notes,
     )
 
 
 def _partition(
     cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, eps: float, diameter: float | None,
-    config: CountingConfig, report: Progress,
+    elongation: float, config: CountingConfig, report: Progress,
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Instance per point of ``clouds.crop`` (-1 = dropped) before and after cropnerf+'s cuts of two-crop shapes
-    (:mod:`cropnerf_ns.counting.shape`), superclusters and subclusters, for one diameter.
+    (:mod:`cropnerf_ns.counting.shape`), superclusters and subclusters, for one diameter (span limits in
+    :func:`cropnerf_ns.counting.size.length_factor` of it and the crop's ``elongation``).
 
     ``clouds.subcluster`` holds the DBSCAN superclusters; cropnerf+ regroups them
     and cuts subclusters of ``subcluster_size * diameter``, the paper variants
     cut K k-means subclusters per supercluster.
     """
     points, groups, num_super = clouds.crop, clouds.subcluster, clouds.num_subclusters
+    length = None
     if diameter is not None:
         groups = superclusters(points, max(eps, config.regroup * diameter), 1)
         num_super = int(groups.max()) + 1
         side = config.subcluster_size * diameter
+        length = diameter * length_factor(elongation, config)
     else:
         side = None
     sub = _subclusters(points, groups, num_super, config, clouds.crop_spacing, side=side)
@@ -287,12 +298,14 @@ def _partition(
     next_id = next_cut = 0
     for g in range(num_super):
         members = np.flatnonzero(sub_group == g)
-        local, affinity = _merge(evidence, members, centroids[members], diameter, config)
+        local, affinity = _merge(evidence, members, centroids[members], diameter, length, config)
         pieces = local
         if config.variant == "cropnerf+":
-            local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, config)
-            pieces = split_elongated(local, centroids[members], config.split_span * diameter, config)
-            pieces = attach_unowned(pieces, members, evidence, affinity, centroids[members], diameter, config)
+            local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, length,
+                                      config)
+            pieces = split_elongated(local, centroids[members], config.split_span * length, config)
+            pieces = attach_unowned(pieces, members, evidence, affinity, centroids[members], diameter, length,
+                                    config)
         next_id = _place(community, members, local, next_id)
         next_cut = _place(cut, members, pieces, next_cut)
     if config.variant != "cropnerf+":
@@ -434,9 +447,11 @@ def _subcluster_centroids(points: np.ndarray, sub: np.ndarray, num_sub: int) -> 
 
 
 def _merge(
-    evidence: Evidence, members: np.ndarray, centroids: np.ndarray, diameter: float | None, config: CountingConfig
+    evidence: Evidence, members: np.ndarray, centroids: np.ndarray, diameter: float | None, length: float | None,
+    config: CountingConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Community per subcluster of one supercluster (``members``: global subcluster indices), and the affinity."""
+    """Community per subcluster of one supercluster (``members``: global subcluster indices), and the affinity
+    (cropnerf+: ``diameter`` and ``length`` of a crop, :func:`cropnerf_ns.counting.size.length_factor`)."""
     if len(members) == 1:
         return np.zeros(1, dtype=np.int64), np.zeros((1, 1))
     label = evidence.label[:, members]
@@ -459,7 +474,7 @@ def _merge(
     if config.variant == "full":
         return signed_label_propagation(affinity, seed=config.seed), affinity
     if config.variant == "cropnerf+":
-        return greedy_additive_contraction(affinity, centroids, config.max_span * diameter), affinity
+        return greedy_additive_contraction(affinity, centroids, config.max_span * length), affinity
     return positive_components(affinity), affinity
 
 

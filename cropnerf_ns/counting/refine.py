@@ -3,7 +3,8 @@ after the whole partition, drop the slivers.
 
 Works on one supercluster's communities (``local``, -1 = dropped) with its
 subclusters' evidence and signed affinity; lengths are in the clouds' units,
-with ``diameter`` the estimated instance diameter.
+with ``diameter`` the estimated instance diameter and ``length`` the crop's length, the unit of the span
+limits (:func:`cropnerf_ns.counting.size.length_factor`: ``diameter`` for round crops).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from cropnerf_ns.counting.evidence import Evidence
 
 def resolve_fragments(
     local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
-    diameter: float, config: CountingConfig,
+    diameter: float, length: float, config: CountingConfig,
 ) -> np.ndarray:
     """cropnerf+ step 4: drop communities the masks do not show as crops, join fragments (-1 = dropped).
 
@@ -24,7 +25,7 @@ def resolve_fragments(
     (subcluster centroids within ``adjacency`` subcluster sides) with no evidence against
     each other (summed affinity at least ``-min_disagreement`` per pair of their
     subclusters) are joined, most affine first, while their union fits in one
-    instance (``max_span``). Communities never seen in any masked view that joined
+    instance (``max_span`` lengths). Communities never seen in any masked view that joined
     nothing are dropped (no mask can count them).
     """
     n_comm = int(local.max()) + 1
@@ -42,7 +43,7 @@ def resolve_fragments(
     far = _group_reduce(dist, local, np.maximum)
     while True:
         ok = alive[:, None] & alive[None] & ~np.eye(n_comm, dtype=bool)
-        ok &= (near <= config.adjacency * side) & (far <= config.max_span * diameter)
+        ok &= (near <= config.adjacency * side) & (far <= config.max_span * length)
         ok &= comm_affinity >= -config.min_disagreement * np.outer(sizes, sizes)
         if not ok.any():
             break
@@ -59,7 +60,7 @@ def resolve_fragments(
         alive[b] = False
     drop = ~alive | ~seen
     local = compact_communities(np.where(drop[local], -1, local))
-    return attach_unowned(local, members, evidence, affinity, centroids, diameter, config)
+    return attach_unowned(local, members, evidence, affinity, centroids, diameter, length, config)
 
 
 def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.ndarray:
@@ -72,7 +73,7 @@ def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.
 
 def attach_unowned(
     local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
-    diameter: float, config: CountingConfig,
+    diameter: float, length: float, config: CountingConfig,
 ) -> np.ndarray:
     """Join each community that never owns a mask region to its most affine adjacent community.
 
@@ -82,7 +83,7 @@ def attach_unowned(
     a contact, rim points labelled with the neighbour) never does, or only with
     a sliver (less than ``min_seen_area`` of the area of one instance of
     ``diameter``). Smallest first; the union must fit in one instance
-    (``max_span``).
+    (``max_span`` lengths).
     """
     if local.max(initial=-1) < 1:
         return local
@@ -101,7 +102,7 @@ def attach_unowned(
         targets = np.unique(local[near])
         span = [dist[np.ix_(inside, local == t)].max() for t in targets]
         score = [affinity[np.ix_(inside, local == t)].sum() for t in targets]
-        fits = [k for k in range(len(targets)) if span[k] <= config.max_span * diameter]
+        fits = [k for k in range(len(targets)) if span[k] <= config.max_span * length]
         if fits:
             best = max(fits, key=lambda k: score[k])
             local[inside] = targets[best]

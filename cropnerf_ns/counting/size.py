@@ -8,7 +8,9 @@ crop it holds, so a dilated or eroded mask boundary does not bias it). With too
 few such regions (sparse masks), the rim limit is relaxed step by step, not
 dropped at once: partly hidden crops show only part of their silhouette. The
 samples are reduced by :func:`robust_diameter`, which neither fragments nor
-merged masks move far.
+merged masks move far. The same regions' elongation (a low quantile: merged
+neighbours read long) tells round crops from long ones, whose span limits
+grow with their length (:func:`length_factor`).
 
 The partition then checks the size it was cut with against the 3D extent of
 the instances it found (:func:`instance_extents`, :func:`corrected_size`), a
@@ -23,27 +25,37 @@ halves a correction that turns back and refuses one that multiplies the count).
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
 from cropnerf_ns.counting.config import CountingConfig
-from cropnerf_ns.counting.evidence import Clouds, mask_regions, rasterise_view
+from cropnerf_ns.counting.evidence import Clouds, mask_regions, rasterise_view, region_elongation
 from cropnerf_ns.data.cameras import Camera
 
 MapViews = Callable[[Callable[[int, np.ndarray], object], Sequence[int], str], list]
 """``map_views(work, order, stage)``: ``[work(j, mask_j) for j in order]``, reporting progress as ``stage``."""
 
 
-def estimate_diameter(
+class SizeEstimate(NamedTuple):
+    """What the mask regions say of the crop's size and shape."""
+
+    diameter: float
+    """Instance diameter, units of the clouds."""
+    elongation: float
+    """Elongation of the crop's silhouettes (:func:`cropnerf_ns.counting.evidence.region_elongation`; 1: round)."""
+
+
+def estimate_size(
     cameras: Sequence[Camera], clouds: Clouds, config: CountingConfig, map_views: MapViews,
     semantic_only: bool = False,
-) -> float:
-    """The instance diameter (units of the clouds) from the mask regions of evenly spread views.
+) -> SizeEstimate:
+    """The instance diameter and elongation from the mask regions of evenly spread views.
 
     ``clouds.subcluster`` may hold any grouping (the superclusters): only the
     crop's depth and visibility per cell are used. ``semantic_only`` masks
     label connected crop pixels, not instances (:func:`robust_diameter`).
+    The elongation is the ``elongation_quantile`` of the same regions'.
     """
     order = np.unique(np.linspace(0, len(cameras) - 1, min(config.size_views, len(cameras))).round().astype(int))
     limits = np.r_[np.arange(config.size_max_blocked, 1.0, config.size_blocked_step), 1.0]
@@ -51,18 +63,26 @@ def estimate_diameter(
     def measure(j: int, mask: np.ndarray) -> list[np.ndarray]:
         view = rasterise_view(cameras[j], mask, clouds, config)
         if view is None:
-            return [np.zeros(0) for _ in limits]
+            return [np.zeros((0, 2)) for _ in limits]
         diameters, usable, blocked = mask_regions(view, config.boundary_px, config.size_min_coverage)
         usable &= np.isfinite(diameters) & (diameters > 0)
-        return [diameters[usable & (blocked <= limit)] for limit in limits]
+        regions = np.c_[diameters, region_elongation(view)]
+        return [regions[usable & (blocked <= limit)] for limit in limits]
 
     measured = map_views(measure, order.tolist(), "instance size")
-    pools = [np.concatenate([m[k] for m in measured]) if measured else np.zeros(0) for k in range(len(limits))]
+    pools = [np.concatenate([m[k] for m in measured]) if measured else np.zeros((0, 2)) for k in range(len(limits))]
     # the least hidden regions first: relax the rim limit only until there are enough of them
-    sizes = next((pool for pool in pools if len(pool) >= config.size_min_samples), pools[-1])
-    if len(sizes) == 0:
-        return fallback_diameter(clouds)
-    return robust_diameter(sizes, semantic_only)
+    regions = next((pool for pool in pools if len(pool) >= config.size_min_samples), pools[-1])
+    if len(regions) == 0:
+        return SizeEstimate(fallback_diameter(clouds), 1.0)
+    elongation = float(np.quantile(regions[:, 1], config.elongation_quantile))
+    return SizeEstimate(robust_diameter(regions[:, 0], semantic_only), elongation)
+
+
+def length_factor(elongation: float, config: CountingConfig) -> float:
+    """A crop's length over its diameter, the unit of the span limits: 1 for a round crop (``elongation`` up to
+    ``1 + round_excess``), ``(elongation / (1 + round_excess))^elongation_power`` for a long one."""
+    return max(1.0, elongation / (1.0 + config.round_excess)) ** config.elongation_power
 
 
 def robust_diameter(sizes: np.ndarray, semantic_only: bool = False) -> float:

@@ -9,7 +9,7 @@ from cropnerf_ns.synthetic.noise import MASK_NOISE_PRESETS
 from cropnerf_ns.synthetic.shapes import NATURAL_SHAPE, SHAPES
 
 CropKind = Literal["cotton", "apple", "pear", "generic"]
-CropShape = Literal["auto", "sphere", "lobed", "pear", "oblate"]
+CropShape = Literal["auto", "sphere", "lobed", "pear", "oblate", "elongated"]
 PlantKind = Literal["plant", "tree"]
 CameraPath = Literal["capture", "ring", "hemisphere"]
 CameraModel = Literal["PINHOLE", "OPENCV"]
@@ -38,7 +38,8 @@ class SceneConfig:
     crop_shape: CropShape = "auto"
     """Shape of the crops: auto (the crop kind's own: cotton lobed, apple oblate, pear pear, generic sphere),
     sphere (lumpy ball), lobed (open cotton boll of 3-5 lint locks with grooves between them), pear (pyriform,
-    height 1.25-1.6 times the width), oblate (flattened, height 0.7-0.92 of the width, dimpled at both ends)."""
+    height 1.25-1.6 times the width), oblate (flattened, height 0.7-0.92 of the width, dimpled at both ends),
+    elongated (length 2-3.5 times the width, tapered and gently bent: peppers, aubergines, cucumbers)."""
     crop_diameter: float | None = None
     """Mean equivalent-sphere diameter of the crops in metres (default: the crop kind's); sizes vary by +-20%."""
     max_cluster_size: int = 3

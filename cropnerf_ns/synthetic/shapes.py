@@ -1,4 +1,4 @@
-"""Crop shapes: closed, star-shaped meshes of lumpy spheres, lobed cotton bolls, pears and oblate fruit.
+"""Crop shapes: closed, star-shaped meshes of lumpy spheres, lobed cotton bolls, pears, oblate and elongated fruit.
 
 Every shape is a radial deformation of one UV sphere, so the mesh is closed
 and never self-intersects; it is centred at its volume centroid, with z up
@@ -14,7 +14,7 @@ import numpy as np
 
 from cropnerf_ns.synthetic.meshes import Mesh, uv_sphere
 
-SHAPES = ("sphere", "lobed", "pear", "oblate")
+SHAPES = ("sphere", "lobed", "pear", "oblate", "elongated")
 """The crop shapes; ``auto`` in a scene config picks the crop kind's own from :data:`NATURAL_SHAPE`."""
 NATURAL_SHAPE: dict[str, str] = {"cotton": "lobed", "apple": "oblate", "pear": "pear", "generic": "sphere"}
 """The shape ``crop_shape = auto`` gives each crop kind."""
@@ -25,6 +25,8 @@ PEAR_ASPECT = (1.25, 1.6)
 """Range of a pear's height over its largest width."""
 OBLATE_ASPECT = (0.7, 0.92)
 """Range of an oblate fruit's height over its width (apples about 0.85, flat peaches and tomatoes 0.7)."""
+ELONGATED_ASPECT = (2.0, 3.5)
+"""Range of an elongated fruit's length over its largest width (peppers and aubergines 2, cucumbers 3.5)."""
 RINGS, SEGMENTS = 30, 60
 """Resolution of the UV sphere every crop is made from (fine enough for five locks with grooves between them)."""
 
@@ -52,6 +54,8 @@ def crop_mesh(shape: str, diameter: float, rng: np.random.Generator) -> Mesh:
         vertices = unit * _boll_radius(unit, rng)[:, None]
     elif shape == "pear":
         vertices = _pear(unit, rng) * (1.0 + 0.015 * bumps[:, None])
+    elif shape == "elongated":
+        vertices = _elongated(unit, rng) * (1.0 + 0.015 * bumps[:, None])
     elif shape == "oblate":
         dimple = 0.22 * np.exp(-((1.0 - z) ** 2) / 0.02) + 0.1 * np.exp(-((1.0 + z) ** 2) / 0.03)
         vertices = unit * (1.0 - dimple + 0.015 * bumps)[:, None]
@@ -106,3 +110,15 @@ def _pear(unit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     waist = 1.0 - 0.55 * up**1.4
     bend = rng.uniform(-0.15, 0.15) * up**2
     return np.stack([x * waist + bend, y * waist, z * (1.0 + (2.0 * aspect - 2.0) * up)], axis=1)
+
+
+def _elongated(unit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A long fruit along z: a stretched ball, tapering towards the stalk end (z > 0) and gently bent."""
+    x, y, z = unit.T
+    aspect = rng.uniform(*ELONGATED_ASPECT)
+    taper = 1.0 - rng.uniform(0.1, 0.3) * (z + 1.0) / 2.0
+    bend = rng.uniform(-0.25, 0.25) * aspect * z**2
+    vertices = np.stack([x * taper + bend, y * taper, z], axis=1)
+    extent = np.ptp(vertices, axis=0)
+    vertices[:, 2] *= aspect * max(extent[0], extent[1]) / extent[2]
+    return vertices
