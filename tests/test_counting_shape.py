@@ -122,6 +122,8 @@ def test_long_crops_are_not_cut_by_the_span_limit_and_round_ones_read_round():
     result = count_instances(crop, crop, cams, masks)
     assert result.elongation > 1.5 and result.count == 3
     assert count_instances(crop, crop, cams, masks, CountingConfig(round_excess=1e9)).count > 6
+    # connected components join touching crops and read long: semantic-only masks keep the span limits in d
+    assert count_instances(crop, crop, cams, masks, semantic_only=True).elongation == 1.0
     round_crop = sphere_points((0, 0, 0), RADIUS, SPACING, rng)
     round_masks = [render_mask(c, [(0, 0, 0)], [RADIUS])[0] for c in cams]
     assert count_instances(round_crop, round_crop, cams, round_masks).elongation < 1.1

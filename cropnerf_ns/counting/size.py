@@ -55,7 +55,11 @@ def estimate_size(
     ``clouds.subcluster`` may hold any grouping (the superclusters): only the
     crop's depth and visibility per cell are used. ``semantic_only`` masks
     label connected crop pixels, not instances (:func:`robust_diameter`).
-    The elongation is the ``elongation_quantile`` of the same regions'.
+    The elongation is the ``elongation_quantile`` of the same regions', 1 (round)
+    for semantic-only masks: their regions join touching crops and read long, and
+    there the span limit is the only guard between touching crops (blender-dev's
+    pear tree, clean masks as connected components: 84 of 82 with the span in d,
+    59 with the elongation they read, 1.19).
     """
     order = np.unique(np.linspace(0, len(cameras) - 1, min(config.size_views, len(cameras))).round().astype(int))
     limits = np.r_[np.arange(config.size_max_blocked, 1.0, config.size_blocked_step), 1.0]
@@ -75,7 +79,7 @@ def estimate_size(
     regions = next((pool for pool in pools if len(pool) >= config.size_min_samples), pools[-1])
     if len(regions) == 0:
         return SizeEstimate(fallback_diameter(clouds), 1.0)
-    elongation = float(np.quantile(regions[:, 1], config.elongation_quantile))
+    elongation = 1.0 if semantic_only else float(np.quantile(regions[:, 1], config.elongation_quantile))
     return SizeEstimate(robust_diameter(regions[:, 0], semantic_only), elongation)
 
 
