@@ -366,7 +366,7 @@ def region_elongation(view: ViewRaster) -> np.ndarray:
     """
     labels = view.labels.astype(np.int64)
     span = int(labels.max(initial=0)) + 1
-    rows, cols = np.divmod(np.arange(len(labels)), view.grid.width)
+    rows, cols = (axis.astype(np.float64) for axis in np.divmod(np.arange(len(labels)), view.grid.width))
     count = np.bincount(labels, minlength=span).astype(np.float64)
     has = count > 0
     n = np.maximum(count, 1.0)
@@ -374,10 +374,10 @@ def region_elongation(view: ViewRaster) -> np.ndarray:
     def moment(values: np.ndarray) -> np.ndarray:
         return np.bincount(labels, weights=values, minlength=span) / n
 
-    mx, my = moment(cols.astype(np.float64)), moment(rows.astype(np.float64))
-    sxx = moment(cols.astype(np.float64) ** 2) - mx**2 + 1.0 / 12.0
-    syy = moment(rows.astype(np.float64) ** 2) - my**2 + 1.0 / 12.0
-    sxy = moment((rows * cols).astype(np.float64)) - mx * my
+    mx, my = moment(cols), moment(rows)
+    sxx = moment(cols**2) - mx**2 + 1.0 / 12.0
+    syy = moment(rows**2) - my**2 + 1.0 / 12.0
+    sxy = moment(rows * cols) - mx * my
     half_trace = 0.5 * (sxx + syy)
     spread = np.sqrt(np.maximum(half_trace**2 - (sxx * syy - sxy**2), 0.0))
     ratio = (half_trace + spread) / np.maximum(half_trace - spread, 1e-12)

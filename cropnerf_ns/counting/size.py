@@ -70,7 +70,8 @@ def estimate_size(
             return [np.zeros((0, 2)) for _ in limits]
         diameters, usable, blocked = mask_regions(view, config.boundary_px, config.size_min_coverage)
         usable &= np.isfinite(diameters) & (diameters > 0)
-        regions = np.c_[diameters, region_elongation(view)]
+        elongations = np.ones_like(diameters) if semantic_only else region_elongation(view)
+        regions = np.c_[diameters, elongations]
         return [regions[usable & (blocked <= limit)] for limit in limits]
 
     measured = map_views(measure, order.tolist(), "instance size")
@@ -79,7 +80,7 @@ def estimate_size(
     regions = next((pool for pool in pools if len(pool) >= config.size_min_samples), pools[-1])
     if len(regions) == 0:
         return SizeEstimate(fallback_diameter(clouds), 1.0)
-    elongation = 1.0 if semantic_only else float(np.quantile(regions[:, 1], config.elongation_quantile))
+    elongation = float(np.quantile(regions[:, 1], config.elongation_quantile))
     return SizeEstimate(robust_diameter(regions[:, 0], semantic_only), elongation)
 
 
