@@ -2,15 +2,19 @@
 
 Trains the preset (default ``cropnerf-cpu``) once per scene with nerfstudio's
 own training loop and, at each checkpoint iteration, renders every held-out
-view (nerfstudio's train/eval split) and prints what ``ns-eval`` would report:
-the pooled crop IoU (mean ``crop_overlap`` / mean ``crop_union``), PSNR, and
-the training time so far (evaluation excluded).
+view (nerfstudio's train/eval split) and prints what ``ns-eval`` would report,
+the pooled crop IoU against the scene's masks (mean ``crop_overlap`` / mean
+``crop_union``) and PSNR, beside the pooled IoU against exact masks
+(``heldout_iou.py``: the scene's ``ground_truth/instances``, or the folder of
+``--exact-masks``) and the training time so far (evaluation excluded).
 
-    OMP_NUM_THREADS=1 python benchmarks/crop_iou.py [--scenes SCENE ...] [--checkpoints 250 500 1000 2000]
+    OMP_NUM_THREADS=1 python benchmarks/crop_iou.py [--scenes SCENE ...] [--exact-masks DIR ...]
+        [--checkpoints 250 500 1000 2000] [--mask-noise moderate]
         [--output benchmarks/results/crop_iou.md] [--method.pipeline.model.crop-loss-mult 2 ...]
 
 With no ``--scenes`` the default scene of ``cropnerf-synth`` is generated in a
-temporary folder. Every ``ns-train`` option of the preset can be changed with
+temporary folder, its masks of ``--mask-noise`` (its exact masks are its
+``ground_truth/instances``). Every ``ns-train`` option of the preset can be changed with
 ``--method.*`` (e.g. ``--method.pipeline.datamanager.pixel-sampler.crop-fraction 0``
 for uniform ray sampling), so alternatives are measured with the same script.
 ``--output`` writes the table as Markdown (atomically), with the command line.
@@ -36,6 +40,7 @@ from nerfstudio.scripts.train import _set_random_seed
 from cropnerf_ns.cli._output import write_text_atomic
 from cropnerf_ns.method_configs import METHODS
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
+from heldout_iou import score_heldout
 
 Row = Dict[str, float]
 
@@ -46,6 +51,11 @@ class Benchmark:
 
     scenes: Tuple[Path, ...] = ()
     """Scene folders (dataset convention); default: generate ``cropnerf-synth``'s default cotton scene."""
+    exact_masks: Tuple[Path, ...] = ()
+    """Exact masks (``<stem>.png``), one folder per scene in ``scenes`` order; default: each scene's
+    ``ground_truth/instances`` (blender-dev scenes: render them with ``benchmarks/exact_masks.py``)."""
+    mask_noise: str = "clean"
+    """Mask noise preset of the generated default scene (``cropnerf-synth --mask-noise``)."""
     checkpoints: Tuple[int, ...] = (250, 500, 1000, 1500, 2000)
     """Iterations after which the held-out views are evaluated; training runs to the largest."""
     method: TrainerConfig = field(default_factory=lambda: copy.deepcopy(METHODS["cropnerf-cpu"][0]))
@@ -56,17 +66,15 @@ class Benchmark:
     """Heading of the Markdown section."""
 
 
-def evaluate(trainer: Trainer) -> Row:
+def evaluate(trainer: Trainer, exact_masks: Path) -> Row:
     """Held-out metrics of the trainer's current model, pooled as ``ns-eval`` pools them."""
-    pipeline = trainer.pipeline
-    pipeline.eval()
-    metrics = pipeline.get_average_eval_image_metrics()
-    pipeline.train()
-    union = metrics["crop_union"]
-    return {"iou": metrics["crop_overlap"] / union if union > 0 else float("nan"), "psnr": metrics["psnr"]}
+    scores = score_heldout(trainer.pipeline, exact_masks)
+    trainer.pipeline.train()
+    value = lambda key: float("nan") if scores[key] is None else scores[key]  # noqa: E731
+    return {"iou": value("iou_masks"), "iou_exact": value("iou_exact"), "psnr": scores["psnr"]}
 
 
-def run_scene(scene: Path, args: Benchmark, output_dir: Path) -> List[Row]:
+def run_scene(scene: Path, exact_masks: Path, args: Benchmark, output_dir: Path) -> List[Row]:
     """Train on ``scene`` and evaluate at ``args.checkpoints``; one row per checkpoint."""
     config = copy.deepcopy(args.method)
     config.pipeline.datamanager.data = scene
@@ -83,9 +91,11 @@ def run_scene(scene: Path, args: Benchmark, output_dir: Path) -> List[Row]:
 
     def checkpoint(step: int) -> None:
         paused = time.perf_counter()
-        row = {"iterations": step + 1, "seconds": paused - clock["start"] - clock["paused"], **evaluate(trainer)}
+        row = {"iterations": step + 1, "seconds": paused - clock["start"] - clock["paused"],
+               **evaluate(trainer, exact_masks)}
         rows.append(row)
-        print(f"{scene.name}: {row['iterations']:6d} it  IoU {row['iou']:.3f}  PSNR {row['psnr']:.2f} dB"
+        print(f"{scene.name}: {row['iterations']:6d} it  IoU {row['iou']:.3f} (exact masks {row['iou_exact']:.3f})"
+              f"  PSNR {row['psnr']:.2f} dB"
               f"  ({row['seconds']:.0f} s training)", flush=True)  # fmt: skip
         clock["paused"] += time.perf_counter() - paused
 
@@ -106,8 +116,10 @@ def markdown(args: Benchmark, results: Dict[str, List[Row]]) -> str:
     command = " ".join(shlex.quote(a) for a in ["python", "benchmarks/crop_iou.py", *sys.argv[1:]])
     lines = [f"## {args.title}", "", f"`OMP_NUM_THREADS=1 {command}`", ""]
     for scene, rows in results.items():
-        lines += [f"{scene}:", "", "| iterations | held-out crop IoU | PSNR (dB) | training time (s) |", "|---:|---:|---:|---:|"]
-        lines += [f"| {r['iterations']:.0f} | {r['iou']:.3f} | {r['psnr']:.2f} | {r['seconds']:.0f} |" for r in rows]
+        lines += [f"{scene}:", "", "| iterations | held-out crop IoU | against exact masks | PSNR (dB) | training time (s) |",
+                  "|---:|---:|---:|---:|---:|"]
+        lines += [f"| {r['iterations']:.0f} | {r['iou']:.3f} | {r['iou_exact']:.3f} | {r['psnr']:.2f} | {r['seconds']:.0f} |"
+                  for r in rows]
         lines.append("")
     return "\n".join(lines)
 
@@ -115,15 +127,20 @@ def markdown(args: Benchmark, results: Dict[str, List[Row]]) -> str:
 def main(args: Benchmark) -> None:
     if not args.checkpoints or min(args.checkpoints) < 1:
         raise SystemExit("error: --checkpoints needs at least one iteration count >= 1")
+    if args.exact_masks and len(args.exact_masks) != len(args.scenes):
+        raise SystemExit("error: --exact-masks needs one folder per --scenes entry, in the same order")
     with tempfile.TemporaryDirectory() as tmp:
         scenes = {str(scene): scene for scene in args.scenes}
         if not scenes:
-            scenes = {"`cropnerf-synth` default scene (cotton, 60 views 320x240)": Path(tmp) / "cotton_default"}
-            generate_scene(scenes[next(iter(scenes))], SceneConfig())
+            name = f"`cropnerf-synth` default scene (cotton, 60 views 320x240, {args.mask_noise} masks)"
+            scenes = {name: Path(tmp) / "cotton_default"}
+            generate_scene(scenes[name], SceneConfig(mask_noise=args.mask_noise))
         missing = [s for s in scenes.values() if not (s / "transforms.json").is_file()]
         if missing:
             raise SystemExit(f"error: {missing[0]} has no transforms.json; pass scene folders to --scenes")
-        results = {name: run_scene(scene, args, Path(tmp) / "outputs") for name, scene in scenes.items()}
+        exact = args.exact_masks or tuple(s / "ground_truth" / "instances" for s in scenes.values())
+        results = {name: run_scene(scene, masks, args, Path(tmp) / "outputs")
+                   for (name, scene), masks in zip(scenes.items(), exact)}
     text = markdown(args, results)
     print(text)
     if args.output is not None:

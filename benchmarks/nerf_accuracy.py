@@ -8,8 +8,13 @@ surface samples) with the same masks, so the cost of NeRF clouds over
 perfect clouds shows row by row. Reports per scene and path the true and
 predicted count and the centroid precision, recall and F1 (Hungarian
 matching to the true centres, a match within one radius), and the MAPE per
-path; writes ``nerf_accuracy.md`` and ``nerf_accuracy.json`` into
-``--results`` (default ``benchmarks/results``).
+path; and, for the NeRF path, the held-out crop IoU against the scene's
+masks (what ``ns-eval`` reports), against exact masks (the generator's
+``ground_truth/instances``; for blender-dev scenes, proxies rendered from the
+true clouds by ``exact_masks.py``) and the exact masks' own IoU against the
+scene's (the most the first can reach), from ``heldout_iou.py``. Writes
+``nerf_accuracy.md`` and ``nerf_accuracy.json`` into ``--results`` (default
+``benchmarks/results``).
 
     python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy                     # the seven generated scenes
     python benchmarks/nerf_accuracy.py --work /tmp/nerf-accuracy --only cotton-20 apple
@@ -41,6 +46,7 @@ from cropnerf_ns.export.scoring import centroid_scores
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
 
 BIN = Path(sys.executable).parent
+HERE = Path(__file__).resolve().parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 """One thread per process: nerfstudio's data process and the trainer share 2 cores."""
 
@@ -96,6 +102,21 @@ def reference_clouds(scene: Path) -> tuple[Path, Path] | None:
     return None
 
 
+def heldout_scores(scene: Path, folder: Path, config: Path) -> dict:
+    """``heldout_iou.py``'s result for the run of ``config``, kept in ``folder`` until the run is trained again."""
+    result = folder / "heldout_iou.json"
+    checkpoint = max((config.parent / "nerfstudio_models").glob("step-*.ckpt"), key=lambda p: p.stat().st_mtime)
+    if result.is_file() and result.stat().st_mtime > checkpoint.stat().st_mtime:
+        return json.loads(result.read_text())
+    exact = scene / "ground_truth" / "instances"
+    if not exact.is_dir():
+        exact = folder / "exact_masks"
+        run(["python", str(HERE / "exact_masks.py"), str(scene), str(exact)], folder, folder / "exact_masks.log", 1800)
+    run(["python", str(HERE / "heldout_iou.py"), "--load-config", str(config), "--exact-masks", str(exact), "--json",
+         str(result)], folder, folder / "heldout_iou.log", 3600)
+    return json.loads(result.read_text())
+
+
 def evaluate(name: str, scene: Path, work: Path, train_args: list[str]) -> list[dict]:
     """Train (the preset, ``train_args`` appended), count both ways and score one scene; one row per path."""
     folder = work / name
@@ -114,6 +135,7 @@ def evaluate(name: str, scene: Path, work: Path, train_args: list[str]) -> list[
         points_s = run(["ns-cropcount", "--data", str(scene), "--crop-cloud", str(reference[0]), "--env-cloud",
                         str(reference[1]), "--output-dir", str(folder / "points")], folder, folder / "count_points.log", 3600)
         paths.append(("reference clouds (points mode)", folder / "points", 0.0, points_s))
+    iou = heldout_scores(scene, folder, config)
     true_count, centres, radii = truth_of(scene)
     rows = []
     for path, out, train_time, count_time in paths:
@@ -122,24 +144,38 @@ def evaluate(name: str, scene: Path, work: Path, train_args: list[str]) -> list[
         precision, recall, f1 = centroid_scores(predicted, centres, radii)
         rows.append({"scene": name, "path": path, "true": true_count, "pred": result["count"],
                      "ape": abs(result["count"] - true_count) / max(true_count, 1), "precision": precision,
-                     "recall": recall, "f1": f1, "train_s": round(train_time), "count_s": round(count_time)})
+                     "recall": recall, "f1": f1, "train_s": round(train_time), "count_s": round(count_time),
+                     **({k: iou[k] for k in IOU_KEYS} if out.name == "nerf" else {})})
         print(f"{name:<20} {path:<32} true {true_count:>3} pred {result['count']:>3}  P {precision:.2f} R {recall:.2f}"
               f" F1 {f1:.2f}  ({train_time:.0f} s training, {count_time:.0f} s counting)", flush=True)
     return rows
 
 
+IOU_KEYS = ("iou_masks", "iou_exact", "iou_ceiling", "psnr")
+
+
+def _value(row: dict, key: str) -> str:
+    value = row.get(key)
+    return "" if value is None else f"{value:.2f}" if key == "psnr" else f"{value:.3f}"
+
+
 def write_results(rows: list[dict], results: Path, command: str) -> None:
     lines = ["# Accuracy on NeRF clouds (CPU preset) beside points mode on the reference clouds", "",
              f"Command: `{command}`", "",
-             "| scene | path | true | pred | F1 | precision | recall |", "|---|---|---|---|---|---|---|"]
+             "Held-out crop IoU (NeRF path; probability > 0.5, pooled over nerfstudio's held-out views): against the"
+             " scene's masks (`ns-eval`), against exact masks, and the exact masks against the scene's (the ceiling"
+             " of the first).", "",
+             "| scene | path | true | pred | F1 | precision | recall | IoU masks | IoU exact | ceiling | PSNR (dB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['path']} | {r['true']} | {r['pred']} | {r['f1']:.2f} | {r['precision']:.2f}"
-                     f" | {r['recall']:.2f} |")
-    lines += ["", "| path | MAPE % | mean F1 | scenes |", "|---|---|---|---|"]
+                     f" | {r['recall']:.2f} | " + " | ".join(_value(r, k) for k in IOU_KEYS) + " |")
+    lines += ["", "| path | MAPE % | mean F1 | mean IoU masks | mean IoU exact | scenes |", "|---|---|---|---|---|---|"]
     for path in dict.fromkeys(r["path"] for r in rows):
         sub = [r for r in rows if r["path"] == path]
+        mean_iou = {k: np.mean([r[k] for r in sub if r.get(k) is not None] or [np.nan]) for k in IOU_KEYS[:2]}
         lines.append(f"| {path} | {100 * np.mean([r['ape'] for r in sub]):.1f} | {np.mean([r['f1'] for r in sub]):.2f}"
-                     f" | {len(sub)} |")
+                     f" | {mean_iou['iou_masks']:.3f} | {mean_iou['iou_exact']:.3f} | {len(sub)} |".replace("nan", ""))
     write_text_atomic(results / "nerf_accuracy.md", "\n".join(lines) + "\n")
     write_json_atomic(results / "nerf_accuracy.json", {"command": command, "rows": rows})
     print("\n".join(lines))
