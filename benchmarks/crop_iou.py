@@ -94,7 +94,7 @@ def run_scene(scene: Path, exact_masks: Path, args: Benchmark, output_dir: Path)
         row = {"iterations": step + 1, "seconds": paused - clock["start"] - clock["paused"],
                **evaluate(trainer, exact_masks)}
         rows.append(row)
-        print(f"{scene.name}: {row['iterations']:6d} it  IoU {row['iou']:.3f} (exact masks {row['iou_exact']:.3f})"
+        print(f"{scene.name}: {row['iterations']:6d} it  IoU {row['iou']:.3f} (exact masks {_text(row['iou_exact'])})"
               f"  PSNR {row['psnr']:.2f} dB"
               f"  ({row['seconds']:.0f} s training)", flush=True)  # fmt: skip
         clock["paused"] += time.perf_counter() - paused
@@ -111,6 +111,10 @@ def run_scene(scene: Path, exact_masks: Path, args: Benchmark, output_dir: Path)
     return rows
 
 
+def _text(value: float) -> str:
+    return "n/a" if value != value else f"{value:.3f}"  # NaN: no exact masks
+
+
 def markdown(args: Benchmark, results: Dict[str, List[Row]]) -> str:
     """The results as a Markdown section: the command, then one table per scene."""
     command = " ".join(shlex.quote(a) for a in ["python", "benchmarks/crop_iou.py", *sys.argv[1:]])
@@ -118,7 +122,7 @@ def markdown(args: Benchmark, results: Dict[str, List[Row]]) -> str:
     for scene, rows in results.items():
         lines += [f"{scene}:", "", "| iterations | held-out crop IoU | against exact masks | PSNR (dB) | training time (s) |",
                   "|---:|---:|---:|---:|---:|"]
-        lines += [f"| {r['iterations']:.0f} | {r['iou']:.3f} | {r['iou_exact']:.3f} | {r['psnr']:.2f} | {r['seconds']:.0f} |"
+        lines += [f"| {r['iterations']:.0f} | {r['iou']:.3f} | {_text(r['iou_exact'])} | {r['psnr']:.2f} | {r['seconds']:.0f} |"
                   for r in rows]
         lines.append("")
     return "\n".join(lines)
@@ -139,6 +143,9 @@ def main(args: Benchmark) -> None:
         if missing:
             raise SystemExit(f"error: {missing[0]} has no transforms.json; pass scene folders to --scenes")
         exact = args.exact_masks or tuple(s / "ground_truth" / "instances" for s in scenes.values())
+        for scene, masks in zip(scenes.values(), exact):
+            if not masks.is_dir():
+                print(f"warning: {masks} not found: no IoU against exact masks for {scene} (see --exact-masks)")
         results = {name: run_scene(scene, masks, args, Path(tmp) / "outputs")
                    for (name, scene), masks in zip(scenes.items(), exact)}
     text = markdown(args, results)

@@ -1,9 +1,9 @@
 """Held-out crop IoU of a trained run, against the scene's masks and against exact masks.
 
 ``ns-eval`` scores the crop field against the scene's own masks. When those
-are noisy (moderate or severe presets, a real segmenter), that score is
-bounded by the masks' noise: a model that rendered the true crops perfectly
-would still score only the IoU of the exact masks against the noisy ones.
+are noisy (moderate or severe presets, a real segmenter), the masks' noise
+weighs on that score: a model that rendered the true crops exactly would
+score only the IoU of the exact masks against the noisy ones.
 This loads a run (from any folder, as ``ns-cropcount --load-config`` does),
 renders every held-out view of nerfstudio's split and reports, pooled as
 ``ns-eval`` pools them (the model's own ``crop_overlap`` / ``crop_union``,
@@ -11,9 +11,12 @@ probability > 0.5):
 
 - ``iou_masks``: against the scene's masks (what ``ns-eval`` reports);
 - ``iou_exact``: against exact masks of the same views;
-- ``iou_ceiling``: the exact masks against the scene's masks, the most
-  ``iou_masks`` can reach;
-- ``psnr``.
+- ``iou_perfect``: the exact masks against the scene's masks, what a model
+  that rendered the true crops exactly would score as ``iou_masks`` (not a
+  strict bound: a model that learnt a bias the noisy masks share, such as a
+  dilation, could score higher);
+- ``psnr``; and ``views_exact``, how many of the masked held-out views have
+  an exact mask (the two exact scores pool those views only).
 
 Exact masks come from ``--exact-masks DIR`` (``<stem>.png``, label > 0 is
 crop), else from the scene's ``ground_truth/instances`` (``cropnerf-synth``
@@ -33,8 +36,7 @@ import numpy as np
 import torch
 
 from cropnerf_ns.cli._output import write_json_atomic
-from cropnerf_ns.data.dataset import UNKNOWN
-from cropnerf_ns.data.scene import read_instance_mask
+from cropnerf_ns.data.dataset import UNKNOWN, semantic_mask
 from cropnerf_ns.export.loading import ExportError, inspect_run, load_trained
 
 
@@ -50,33 +52,37 @@ def score_heldout(pipeline, exact_masks: Path) -> Dict[str, object]:
     present (views with a mask of the scene only); one row per view in ``views``. The pipeline is left in eval
     mode."""
     pipeline.eval()
-    manager = pipeline.datamanager
-    outputs_info = manager.eval_dataparser_outputs
-    sums = {"masks": [0.0, 0.0], "exact": [0.0, 0.0], "ceiling": [0.0, 0.0]}
-    views, psnr = [], []
-    for i in range(len(manager.eval_dataset)):
-        stem = Path(outputs_info.image_filenames[i]).stem
-        batch = manager.eval_dataset[i]
-        with torch.no_grad():
-            outputs = pipeline.model.get_outputs_for_camera(outputs_info.cameras[i : i + 1].to(pipeline.device))
+    dataset = pipeline.datamanager.eval_dataset
+    sums = {"masks": [0.0, 0.0], "exact": [0.0, 0.0], "perfect": [0.0, 0.0]}
+    views, psnr, masked = [], [], 0
+    for i in range(len(dataset)):
+        stem = Path(dataset.image_filenames[i]).stem
+        batch = dataset[i]
+        with torch.no_grad():  # the dataset's cameras, scaled to its images, as ns-eval renders them
+            outputs = pipeline.model.get_outputs_for_camera(dataset.cameras[i : i + 1].to(pipeline.device))
         metrics, _ = pipeline.model.get_image_metrics_and_images(outputs, batch)
         row = {"view": stem, "psnr": metrics["psnr"], "iou_masks": _ratio(metrics)}
         psnr.append(metrics["psnr"])
         _add(sums["masks"], metrics)
         exact_path = exact_masks / f"{stem}.png"
-        if exact_path.is_file() and "crop_mask" in batch and bool((batch["crop_mask"] != UNKNOWN).any()):
+        has_mask = "crop_mask" in batch and bool((batch["crop_mask"] != UNKNOWN).any())
+        masked += has_mask
+        if has_mask and exact_path.is_file():
             shape = batch["crop_mask"].shape
-            exact = read_instance_mask(exact_path, (shape[1], shape[0])) > 0
-            exact_mask = torch.from_numpy(exact.astype(np.uint8))[..., None]
-            exact_metrics, _ = pipeline.model.get_image_metrics_and_images(outputs, {**batch, "crop_mask": exact_mask})
-            scene_mask = batch["crop_mask"][..., 0].numpy() == 1
-            ceiling = {"crop_overlap": float((exact & scene_mask).mean()), "crop_union": float((exact | scene_mask).mean())}
-            row.update(iou_exact=_ratio(exact_metrics), iou_ceiling=_ratio(ceiling))
+            exact = semantic_mask(exact_path, "instance", (shape[1], shape[0]))  # resized as the dataset resizes
+            exact_metrics, _ = pipeline.model.get_image_metrics_and_images(
+                outputs, {**batch, "crop_mask": torch.from_numpy(exact)[..., None]}
+            )
+            exact, scene_mask = exact > 0, batch["crop_mask"][..., 0].numpy() == 1
+            perfect = {"crop_overlap": float((exact & scene_mask).mean()), "crop_union": float((exact | scene_mask).mean())}
+            row.update(iou_exact=_ratio(exact_metrics), iou_perfect=_ratio(perfect))
             _add(sums["exact"], exact_metrics)
-            _add(sums["ceiling"], ceiling)
+            _add(sums["perfect"], perfect)
         views.append(row)
     pooled = {f"iou_{k}": (o / u if u > 0 else None) for k, (o, u) in sums.items()}
-    return {"exact_masks": str(exact_masks), "psnr": float(np.mean(psnr)) if psnr else None, **pooled, "views": views}
+    views_exact = sum("iou_exact" in row for row in views)
+    return {"exact_masks": str(exact_masks), "psnr": float(np.mean(psnr)) if psnr else None, **pooled,
+            "views_masked": masked, "views_exact": views_exact, "views": views}
 
 
 def _ratio(metrics: Dict[str, float]) -> Optional[float]:
@@ -103,8 +109,9 @@ def main() -> None:
     except ExportError as err:
         raise SystemExit(f"error: {err}") from None
     text = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
-    print(f"held-out views {len(result['views'])}: IoU against the scene's masks {text(result['iou_masks'])},"
-          f" against exact masks {text(result['iou_exact'])} (exact against the scene's: {text(result['iou_ceiling'])}),"
+    print(f"held-out views {len(result['views'])} ({result['views_masked']} masked, {result['views_exact']} with an"
+          f" exact mask in {result['exact_masks']}): IoU against the scene's masks {text(result['iou_masks'])},"
+          f" against exact masks {text(result['iou_exact'])} (a perfect model: {text(result['iou_perfect'])}),"
           f" PSNR {text(result['psnr'])} dB")
     if args.json is not None:
         write_json_atomic(args.json, result)

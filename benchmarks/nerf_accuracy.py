@@ -12,7 +12,8 @@ path; and, for the NeRF path, the held-out crop IoU against the scene's
 masks (what ``ns-eval`` reports), against exact masks (the generator's
 ``ground_truth/instances``; for blender-dev scenes, proxies rendered from the
 true clouds by ``exact_masks.py``) and the exact masks' own IoU against the
-scene's (the most the first can reach), from ``heldout_iou.py``. Writes
+scene's (what a model that rendered the true crops exactly would score as the
+first), from ``heldout_iou.py``; scenes with neither source get no IoU. Writes
 ``nerf_accuracy.md`` and ``nerf_accuracy.json`` into ``--results`` (default
 ``benchmarks/results``).
 
@@ -33,6 +34,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -103,15 +105,24 @@ def reference_clouds(scene: Path) -> tuple[Path, Path] | None:
 
 
 def heldout_scores(scene: Path, folder: Path, config: Path) -> dict:
-    """``heldout_iou.py``'s result for the run of ``config``, kept in ``folder`` until the run is trained again."""
-    result = folder / "heldout_iou.json"
-    checkpoint = max((config.parent / "nerfstudio_models").glob("step-*.ckpt"), key=lambda p: p.stat().st_mtime)
-    if result.is_file() and result.stat().st_mtime > checkpoint.stat().st_mtime:
-        return json.loads(result.read_text())
+    """``heldout_iou.py``'s result for the run of ``config`` ({} for a scene without exact masks or true clouds),
+    kept in ``folder`` until the run is trained again or its exact masks change."""
     exact = scene / "ground_truth" / "instances"
     if not exact.is_dir():
+        if not ((scene / "crop.ply").is_file() and (scene / "env.ply").is_file()):
+            return {}
         exact = folder / "exact_masks"
-        run(["python", str(HERE / "exact_masks.py"), str(scene), str(exact)], folder, folder / "exact_masks.log", 1800)
+        if not exact.is_dir():  # rendered aside, then moved: a run stopped half-way leaves no partial folder here
+            partial = folder / "exact_masks.partial"
+            shutil.rmtree(partial, ignore_errors=True)
+            run(["python", str(HERE / "exact_masks.py"), str(scene), str(partial)], folder, folder / "exact_masks.log", 1800)
+            partial.rename(exact)
+    result = folder / "heldout_iou.json"
+    inputs = [*(config.parent / "nerfstudio_models").glob("step-*.ckpt"), *exact.glob("*.png")]
+    if result.is_file() and result.stat().st_mtime > max(p.stat().st_mtime for p in inputs):
+        cached = json.loads(result.read_text())
+        if cached.get("exact_masks") == str(exact) and all(key in cached for key in IOU_KEYS):
+            return cached
     run(["python", str(HERE / "heldout_iou.py"), "--load-config", str(config), "--exact-masks", str(exact), "--json",
          str(result)], folder, folder / "heldout_iou.log", 3600)
     return json.loads(result.read_text())
@@ -145,13 +156,13 @@ def evaluate(name: str, scene: Path, work: Path, train_args: list[str]) -> list[
         rows.append({"scene": name, "path": path, "true": true_count, "pred": result["count"],
                      "ape": abs(result["count"] - true_count) / max(true_count, 1), "precision": precision,
                      "recall": recall, "f1": f1, "train_s": round(train_time), "count_s": round(count_time),
-                     **({k: iou[k] for k in IOU_KEYS} if out.name == "nerf" else {})})
+                     **({k: iou[k] for k in IOU_KEYS} if out.name == "nerf" and iou else {})})
         print(f"{name:<20} {path:<32} true {true_count:>3} pred {result['count']:>3}  P {precision:.2f} R {recall:.2f}"
               f" F1 {f1:.2f}  ({train_time:.0f} s training, {count_time:.0f} s counting)", flush=True)
     return rows
 
 
-IOU_KEYS = ("iou_masks", "iou_exact", "iou_ceiling", "psnr")
+IOU_KEYS = ("iou_masks", "iou_exact", "iou_perfect", "psnr")
 
 
 def _value(row: dict, key: str) -> str:
@@ -163,9 +174,9 @@ def write_results(rows: list[dict], results: Path, command: str) -> None:
     lines = ["# Accuracy on NeRF clouds (CPU preset) beside points mode on the reference clouds", "",
              f"Command: `{command}`", "",
              "Held-out crop IoU (NeRF path; probability > 0.5, pooled over nerfstudio's held-out views): against the"
-             " scene's masks (`ns-eval`), against exact masks, and the exact masks against the scene's (the ceiling"
-             " of the first).", "",
-             "| scene | path | true | pred | F1 | precision | recall | IoU masks | IoU exact | ceiling | PSNR (dB) |",
+             " scene's masks (`ns-eval`), against exact masks, and the exact masks against the scene's (what a model"
+             " that rendered the true crops exactly would score as the first).", "",
+             "| scene | path | true | pred | F1 | precision | recall | IoU masks | IoU exact | perfect model | PSNR (dB) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['path']} | {r['true']} | {r['pred']} | {r['f1']:.2f} | {r['precision']:.2f}"
