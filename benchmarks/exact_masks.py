@@ -25,9 +25,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 
+from cropnerf_ns.cli.cropcount import InputError, read_cloud
 from cropnerf_ns.counting.raster import Grid, depth_buffer, in_image, own_cells, project, splat
 from cropnerf_ns.data.cameras import Camera
 from cropnerf_ns.data.scene import SceneError, load_scene, read_instance_mask
@@ -52,11 +52,6 @@ def render_crop_mask(
     return mask.astype(bool)
 
 
-def read_points(path: Path) -> np.ndarray:
-    """The (N, 3) positions of a PLY cloud."""
-    return np.asarray(o3d.io.read_point_cloud(str(path)).points)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scene", type=Path, help="scene folder with transforms.json, crop.ply and env.ply")
@@ -69,12 +64,11 @@ def main() -> None:
     args = parser.parse_args()
     try:
         scene = load_scene(args.scene, require_images=False)
+        env, crop = read_cloud(args.scene / "env.ply", "true env cloud"), read_cloud(args.scene / "crop.ply", "true crop cloud")
     except SceneError as err:
         raise SystemExit(f"error: {err.problems[0]}") from None
-    for name in ("env.ply", "crop.ply"):
-        if not (args.scene / name).is_file():
-            raise SystemExit(f"error: {args.scene / name}: not found; give a scene with its true clouds (blender-dev layout)")
-    env, crop = read_points(args.scene / "env.ply"), read_points(args.scene / "crop.ply")
+    except InputError as err:
+        raise SystemExit(f"error: {err}") from None
     on_crop = cKDTree(crop).query(env, k=1)[0] < 1e-6  # env.ply holds the crop points too
     points = np.concatenate([env[~on_crop], crop]).astype(np.float32)
     is_crop = np.concatenate([np.zeros(int((~on_crop).sum()), bool), np.ones(len(crop), bool)])

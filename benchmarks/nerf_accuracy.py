@@ -184,9 +184,10 @@ def write_results(rows: list[dict], results: Path, command: str) -> None:
     lines += ["", "| path | MAPE % | mean F1 | mean IoU masks | mean IoU exact | scenes |", "|---|---|---|---|---|---|"]
     for path in dict.fromkeys(r["path"] for r in rows):
         sub = [r for r in rows if r["path"] == path]
-        mean_iou = {k: np.mean([r[k] for r in sub if r.get(k) is not None] or [np.nan]) for k in IOU_KEYS[:2]}
+        scored = {k: [r[k] for r in sub if r.get(k) is not None] for k in IOU_KEYS[:2]}
+        means = {k: float(np.mean(v)) if v else None for k, v in scored.items()}
         lines.append(f"| {path} | {100 * np.mean([r['ape'] for r in sub]):.1f} | {np.mean([r['f1'] for r in sub]):.2f}"
-                     f" | {mean_iou['iou_masks']:.3f} | {mean_iou['iou_exact']:.3f} | {len(sub)} |".replace("nan", ""))
+                     f" | {_value(means, 'iou_masks')} | {_value(means, 'iou_exact')} | {len(sub)} |")
     write_text_atomic(results / "nerf_accuracy.md", "\n".join(lines) + "\n")
     write_json_atomic(results / "nerf_accuracy.json", {"command": command, "rows": rows})
     print("\n".join(lines))
