@@ -77,6 +77,20 @@ def test_a_dilated_or_eroded_mask_boundary_does_not_change_the_size(pixels):
     assert error < 0.1 and error < 0.5 * mask_error, (error, mask_error)
 
 
+def test_the_size_does_not_grow_with_the_spacing_of_the_crop_cloud():
+    """Cells grow with the point spacing and the silhouette's rim cells are only partly crop: counted whole they
+    read a sparse cloud (a NeRF export) 7 to 12 % large, a dense one less, where half of each is counted."""
+    center, radius = np.zeros(3), 0.03
+    cameras = ring_cameras(12, 0.6, 0.15)
+    masks = [render_mask(c, [center], [radius])[0] for c in cameras]
+    sizes = []
+    for spacing in (0.002, 0.003, 0.004):  # 2800 to 700 points on the sphere
+        crop = sphere_points(center, radius, spacing, np.random.default_rng(RNG_SEED))
+        sizes.append(count_instances(crop, crop, cameras, masks).diameter_passes[0] / (2 * radius))
+    assert max(sizes) < 1.05 and min(sizes) > 0.95, sizes
+    assert max(sizes) - min(sizes) < 0.03, sizes
+
+
 def test_a_known_instance_diameter_replaces_the_estimate_and_is_checked_like_it():
     crop, cameras, masks, true_diameter = _sphere_scene()
     near = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.95 * true_diameter))

@@ -301,6 +301,24 @@ def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_px: float)
     return view.projected, visible, label, label_area, region_area, region
 
 
+def _cell_coverage(view: ViewRaster) -> np.ndarray:
+    """(cells,) the share of each cell that the crop covers: 1 inside the crop's silhouette, 1/2 on its rim.
+
+    A cell holds crop when any crop point falls in it, so the cells along a
+    silhouette's edge count whole though the edge crosses them, half of each
+    on average: counted whole, they widened the silhouette by about half a
+    cell, and cells grow with the point spacing (``raster_cell``). On
+    blender-dev's ``rgb_cotton_42_moderate`` the NeRF exports of three
+    trainings read 1.13 to 1.15 times the true diameter and the reference cloud
+    0.99, or 1.15 thinned to a tenth; counting rim cells half, 1.04 to 1.06,
+    0.95 and 1.03. Rim cells are crop cells with a 4-neighbour that holds no
+    crop point (cells whose crop is hidden still hold it).
+    """
+    occupied = (view.owner >= 0).reshape(view.grid.height, view.grid.width)
+    inner = ndimage.binary_erosion(occupied, structure=ndimage.generate_binary_structure(2, 1), border_value=0)
+    return np.where((occupied & ~inner).ravel(), 0.5, 1.0)
+
+
 def region_diameters(view: ViewRaster, boundary_px: float) -> tuple[np.ndarray, np.ndarray]:
     """World equivalent diameter of the crop under each mask label, and that crop's median depth (NaN: none).
 
@@ -309,11 +327,12 @@ def region_diameters(view: ViewRaster, boundary_px: float) -> tuple[np.ndarray, 
     labels = view.labels.astype(np.int64)
     span = int(labels.max(initial=0)) + 1
     lab2d = labels.reshape(view.grid.height, view.grid.width)
-    explained = np.bincount(labels, weights=view.visible, minlength=span)
+    cells = view.visible * _cell_coverage(view)
+    explained = np.bincount(labels, weights=cells, minlength=span)
     if span > 1:
         gap, (rows, cols) = ndimage.distance_transform_edt(lab2d == 0, return_indices=True)
         near = (view.visible.reshape(lab2d.shape) & (lab2d == 0) & (gap <= boundary_px / view.grid.cell)).ravel()
-        explained += np.bincount(lab2d[rows, cols].ravel()[near], minlength=span)
+        explained += np.bincount(lab2d[rows, cols].ravel()[near], weights=cells[near], minlength=span)
     vis = view.visible & (labels > 0)
     depth = _median_by_group(labels[vis], view.owner_depth[vis], span)
     angular = 2.0 * np.sqrt(explained * view.grid.cell**2 / np.pi) / view.focal
@@ -331,7 +350,9 @@ def mask_regions(
     within ``boundary_px`` pixels of it (given to the nearest label). A dilated
     mask then adds no area beyond the crop, and an eroded one loses none, so a
     segmenter's boundary error of a few pixels does not bias the size, at any
-    footprint. The angular diameter ``a = 2 sqrt(area / pi) / f`` at the
+    footprint. Cells on the rim of the crop's silhouette count half
+    (:func:`_cell_coverage`), so the area does not grow with the cell, that is
+    with the cloud's point spacing. The angular diameter ``a = 2 sqrt(area / pi) / f`` at the
     front-surface depth ``z`` of the crop under the label gives
     ``d = a z / (1 - a / 2)`` (the silhouette lies half a diameter behind the
     front surface). ``usable`` marks labels that do not touch the image border
