@@ -88,6 +88,23 @@ def test_the_clouds_are_on_the_plant_with_colour_and_crop_probability(counted, t
     assert picture.format == "PNG" and picture.size[0] > 600
 
 
+@ONE_COUNT
+def test_points_mode_on_the_written_clouds_gives_the_same_count(counted, trained_cotton, tmp_path) -> None:
+    """A user who counts the written env.ply and crop.ply again gets the count --load-config printed: the clouds
+    are counted at the float32 precision they are stored at (before, a 0.1 % change of the size estimate from the
+    rounding moved a count of the independent cotton render from 19 to 20)."""
+    done, out = counted
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    args = CropCountArgs(data=trained_cotton.scene, crop_cloud=out / "crop.ply", env_cloud=out / "env.ply",
+                         output_dir=tmp_path / "again")
+    assert main(args) == 0
+    first = json.loads((out / "count.json").read_text())
+    again = json.loads((tmp_path / "again" / "count.json").read_text())
+    assert again["count"] == first["count"]
+    assert again["parameters"]["instance_diameter_passes"] == first["parameters"]["instance_diameter_passes"]
+    assert [i["centroid"] for i in again["instances"]] == [i["centroid"] for i in first["instances"]]
+
+
 def test_views_without_masks_are_left_out_and_the_count_holds(trained_cotton, tmp_path) -> None:
     sparse = shutil.copytree(trained_cotton.scene, tmp_path / "sparse")
     for mask in sorted((sparse / "instances").glob("*.png"))[::3]:

@@ -147,7 +147,7 @@ class ExportConfig(InstantiateConfig):
 
 @dataclass
 class Clouds:
-    """Exported clouds in the transforms.json frame (scene units)."""
+    """Exported clouds in the transforms.json frame (scene units), positions at float32 precision (as written)."""
 
     env_points: np.ndarray
     """(M, 3) every surface in the plant box, crop included."""
@@ -228,11 +228,11 @@ class CloudExporter:
             env_crop = np.concatenate([env_crop, crop_prob])
         kept = _inliers(crop_points, cfg)
         frame = trained.frame
-        return Clouds(
-            env_points=frame.to_data(env_points),
+        return Clouds(  # positions rounded as env.ply and crop.ply store them: points mode counts those files alike
+            env_points=frame.to_data(env_points).astype(np.float32).astype(np.float64),
             env_colours=env_colours,
             env_crop_probability=env_crop,
-            crop_points=frame.to_data(crop_points[kept]),
+            crop_points=frame.to_data(crop_points[kept]).astype(np.float32).astype(np.float64),
             crop_colours=crop_colours[kept],
             crop_probability=crop_prob[kept],
             box_min=box_min,
