@@ -264,6 +264,21 @@ def test_semantic_only_masks_are_counted_as_such_and_recorded(scene, tmp_path):
     assert 2 <= result["count"] <= 3  # the two touching spheres share a label in every view
 
 
+def test_a_fruitnerf_scene_without_instance_masks_is_told_to_import_its_semantic_masks(scene, tmp_path, capsys):
+    """FruitNeRF scenes name binary masks as ``semantic_path``: they train, and counting says how to convert them."""
+    fruitnerf = tmp_path / "fruitnerf"
+    shutil.copytree(scene, fruitnerf)
+    (fruitnerf / "instances").rename(fruitnerf / "semantics")
+    meta = json.loads((fruitnerf / "transforms.json").read_text())
+    for frame in meta["frames"]:
+        frame["semantic_path"] = "semantics/" + Path(frame["file_path"]).name
+    (fruitnerf / "transforms.json").write_text(json.dumps(meta))
+    assert main(_args(fruitnerf, tmp_path / "out", data=fruitnerf)) == 1
+    line = _error_line(capsys)
+    assert "no view has an instance mask" in line and f"cropnerf-import-masks {fruitnerf} --from fruitnerf" in line
+    assert not (tmp_path / "out").exists()
+
+
 def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_path):
     assert few_masks_warning(load_scene(scene)) is None  # every view (12) has a mask
     sparse = tmp_path / "sparse"

@@ -87,7 +87,8 @@ def main(scene: tyro.conf.Positional[Path], per_view: bool = False) -> None:
         for name, count in summary.instances_per_view.items():
             CONSOLE.print(f"{name}: {count} instances", highlight=False)
     if summary.num_masked_views == 0:
-        CONSOLE.print("[yellow]warning:[/] no view has an instance mask; counting needs masks in some views")
+        CONSOLE.print(f"[yellow]warning:[/] no view has an instance mask; counting needs masks in some views:"
+                      f" {loaded.missing_masks_fix}", highlight=False, soft_wrap=True)
     else:
         report_coverage(loaded, CONSOLE)
 

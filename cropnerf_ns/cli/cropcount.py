@@ -147,7 +147,7 @@ def count_scene_points(
     """Count with the scene's masked views; returns the result and nerfstudio's normalisation scale."""
     views = scene.masked_views
     if not views:
-        raise InputError(f"{scene.root}: no view has an instance mask; add instances/<image stem>.png masks")
+        raise InputError(f"{scene.root}: no view has an instance mask; {scene.missing_masks_fix}")
     poses = np.stack([v.camera.camera_to_world for v in scene.views])
     scale = normalisation_scale(poses, scene.metadata)
     report = progress_reporter(progress)

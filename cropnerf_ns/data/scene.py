@@ -90,6 +90,14 @@ class Scene:
         """Every view's camera, in view order."""
         return [v.camera for v in self.views]
 
+    @property
+    def missing_masks_fix(self) -> str:
+        """What to do when no view has an instance mask (FruitNeRF scenes name semantic masks instead)."""
+        if any(frame.get("semantic_path") for frame in self.metadata.get("frames", [])):
+            return (f"its frames name FruitNeRF semantic masks (semantic_path), which train the crop field but do not"
+                    f" count: run cropnerf-import-masks {self.root} --from fruitnerf <folder of those masks>")
+        return "add instances/<image stem>.png masks (cropnerf-import-masks)"
+
 
 def read_instance_mask(path: Path, expected_size: tuple[int, int] | None = None) -> np.ndarray:
     """Read an instance-mask PNG as an (H, W) int32 label array.
