@@ -348,12 +348,17 @@ def main() -> None:
     specs = [s for s in DEV_SPECS + TEST_SPECS if (s.split in args.splits or args.scenes) and (not names or s.name in names)]
     blender = [n for n, p in blender_cases() if ("blender-dev" in args.splits or args.scenes)
                and (not names or n in names) and p in presets]
+    if "blender-dev" in args.splits and not BLENDER_DEV.is_dir():
+        print(f"warning: {BLENDER_DEV} not found (it lies beside the repository, in ../shared/data); "
+              "the blender-dev split is skipped", file=sys.stderr)
     start = time.perf_counter()
     for spec in specs:  # render missing scenes first, one at a time (rendering uses both cores)
         ensure_scene(args.cache_dir, spec)
     tasks = [(str(args.cache_dir), "generated", s, presets, d, configs) for s in specs for d in degradations]
     tasks += [(str(args.cache_dir), "blender", n, presets, d, configs) for n in blender for d in degradations
               if d != "nerf"]
+    if not tasks:
+        parser.error("no scene or case matches the --splits, --presets and --scenes given")
     rows = map_cases(run_case, tasks, args.workers, lambda r: f"{r['split']:12s} {r['scene']:24s} {r['preset']:9s} "
                      f"{r['config']:28s} truth {r['truth']:4d} count {r['count']:4d}")
     config_names = [n for n, _, _ in configs]
