@@ -76,10 +76,10 @@ def test_ply_writer_round_trip_with_properties(tmp_path: Path) -> None:
     path = tmp_path / "cloud.ply"
     write_points_ply(path, points, colours, {"crop_probability": prob.astype(np.float32)})
     cloud = o3d.t.io.read_point_cloud(str(path))
-    np.testing.assert_allclose(cloud.point.positions.numpy(), points, atol=1e-6)
+    np.testing.assert_array_equal(cloud.point.positions.numpy(), points)  # doubles: the cloud read is the cloud written
     np.testing.assert_allclose(cloud.point.crop_probability.numpy().ravel(), prob, atol=1e-6)
     layout = ply_layout(path)
-    assert layout.vertices == 500 and layout.data_bytes == 500 * (12 + 3 + 4) and ply_is_complete(path, layout)
+    assert layout.vertices == 500 and layout.data_bytes == 500 * (24 + 3 + 4) and ply_is_complete(path, layout)
     path.write_bytes(path.read_bytes()[: layout.header_bytes + layout.data_bytes // 2])
     assert not ply_is_complete(path, ply_layout(path))
 

@@ -90,9 +90,9 @@ def test_the_clouds_are_on_the_plant_with_colour_and_crop_probability(counted, t
 
 @ONE_COUNT
 def test_points_mode_on_the_written_clouds_gives_the_same_count(counted, trained_cotton, tmp_path) -> None:
-    """A user who counts the written env.ply and crop.ply again gets the count --load-config printed: the clouds
-    are counted at the float32 precision they are stored at (before, a 0.1 % change of the size estimate from the
-    rounding moved a count of the independent cotton render from 19 to 20)."""
+    """A user who counts the written env.ply and crop.ply again gets the count --load-config printed: positions are
+    written at full precision (float32 files had moved the size estimate by 0.1 % and a count of the independent
+    cotton render from 19 to 20)."""
     done, out = counted
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     args = CropCountArgs(data=trained_cotton.scene, crop_cloud=out / "crop.ply", env_cloud=out / "env.ply",

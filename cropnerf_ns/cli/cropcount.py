@@ -171,7 +171,7 @@ def instance_colours(labels: np.ndarray) -> np.ndarray:
 
 
 def write_instance_ply(path: Path, points: np.ndarray, labels: np.ndarray) -> None:
-    """Binary PLY: float x, y, z, uchar red, green, blue (by instance) and int ``instance`` (-1 = outlier)."""
+    """Binary PLY: double x, y, z, uchar red, green, blue (by instance) and int ``instance`` (-1 = outlier)."""
     write_points_ply(
         path, points, instance_colours(labels), {"instance": np.asarray(labels, dtype=np.int32)},
         comment="crop points by instance (-1 = outlier), scene frame",

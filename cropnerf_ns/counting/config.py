@@ -109,7 +109,9 @@ class CountingConfig:
     instance_extents`). When their ``size_check_quantile`` is smaller than the diameter assumed by more than a
     factor ``1 + size_tolerance``, the size was too large (isolated crops whole, touching ones merged): it
     re-runs with a smaller size. At the estimated size that quartile read 0.92 to 1.12 of it on blender-dev,
-    at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73."""
+    at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73 (measured before the rim cells counted half; since,
+    ``apple_71_severe`` at twice the smaller estimate reads 0.86 and keeps that size:
+    ``benchmarks/results/counting_size_scale.md``, section of stop 28)."""
     size_check_quantile: float = 0.25
     """... the quantile of the instances' extents compared: the smaller instances are the single crops (the
     median cannot see a size too large under severe masks, where merged masks inflate the larger extents as

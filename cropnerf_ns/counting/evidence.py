@@ -1,6 +1,7 @@
 """Per-view evidence: which raster cells each subcluster covers, with and without occlusion, and under which mask label.
 
-For subcluster ``S_i`` and view ``j`` (areas are cell counts in the view's raster):
+For subcluster ``S_i`` and view ``j`` (areas are cell counts in the view's raster; a region's area counts
+the rim cells of the crop's silhouette half, :func:`region_diameters`):
 
 - ``projected``  ``|P_j(S_i)|``: cells covered by ``S_i``'s footprints, occlusion ignored;
 - ``visible``    ``|V_j(S_i)|``: cells where ``S_i`` is the nearest surface of the crop and
@@ -312,7 +313,10 @@ def _cell_coverage(view: ViewRaster) -> np.ndarray:
     trainings read 1.13 to 1.15 times the true diameter and the reference cloud
     0.99, or 1.15 thinned to a tenth; counting rim cells half, 1.04 to 1.06,
     0.95 and 1.03. Rim cells are crop cells with a 4-neighbour that holds no
-    crop point (cells whose crop is hidden still hold it).
+    crop point (cells whose crop is hidden still hold it), so the cells around
+    a hole inside a sparse silhouette count half too, and those on the image
+    border (regions cut by the border size no instance); closing the occupancy
+    (3x3) first changed the exports' reading by 0.02 to 0.03 only.
     """
     occupied = (view.owner >= 0).reshape(view.grid.height, view.grid.width)
     inner = ndimage.binary_erosion(occupied, structure=ndimage.generate_binary_structure(2, 1), border_value=0)

@@ -168,7 +168,9 @@ def corrected_size(
       smallest instances is taken (the ``size_landing`` quantile). The median
       cannot see that under severe masks, where merged masks inflate the larger
       extents as much as the excess size does (at twice the size it read up to
-      1.13 of it, the lower quartile 0.47 to 0.73). The small instances must
+      1.13 of it, the lower quartile 0.47 to 0.73, before the rim cells of
+      :func:`cropnerf_ns.counting.evidence.region_diameters` counted half; since,
+      0.86 on ``apple_71_severe``, over the bar). The small instances must
       also hold points: the weighted ``size_landing`` quantile must be as
       small. Fragments and partly reconstructed crops of a NeRF cloud read
       small but hold few points; a size too large leaves whole crops small.

@@ -41,7 +41,9 @@ The crop cloud comes from one of three sources (``crop_source``):
 
 Why ``"masks"``: the votes need the geometry only, so the crop cloud does not
 inherit a crop head that has learnt less than the density. Measured with the
-CPU preset (1000 iterations; ``benchmarks/results/nerf_accuracy.md`` for the masks):
+CPU preset (1000 iterations; ``benchmarks/results/nerf_accuracy.md`` for the masks),
+at the counting code of 2026-12-17 (with that of 2026-12-21 the masks count three
+trainings of ``rgb_cotton_42_moderate`` 22, 22 and 23 of 23, F1 0.98, 0.93, 0.96):
 
 - blender-dev ``rgb_cotton_42_moderate`` (23 bolls, held-out crop IoU of the
   field 0.41): masks 21 of 23, centroid F1 0.95; surface 21 of 23, F1 0.91
@@ -147,7 +149,7 @@ class ExportConfig(InstantiateConfig):
 
 @dataclass
 class Clouds:
-    """Exported clouds in the transforms.json frame (scene units), positions at float32 precision (as written)."""
+    """Exported clouds in the transforms.json frame (scene units)."""
 
     env_points: np.ndarray
     """(M, 3) every surface in the plant box, crop included."""
@@ -228,11 +230,11 @@ class CloudExporter:
             env_crop = np.concatenate([env_crop, crop_prob])
         kept = _inliers(crop_points, cfg)
         frame = trained.frame
-        return Clouds(  # positions rounded as env.ply and crop.ply store them: points mode counts those files alike
-            env_points=frame.to_data(env_points).astype(np.float32).astype(np.float64),
+        return Clouds(
+            env_points=frame.to_data(env_points),
             env_colours=env_colours,
             env_crop_probability=env_crop,
-            crop_points=frame.to_data(crop_points[kept]).astype(np.float32).astype(np.float64),
+            crop_points=frame.to_data(crop_points[kept]),
             crop_colours=crop_colours[kept],
             crop_probability=crop_prob[kept],
             box_min=box_min,

@@ -102,10 +102,14 @@ def write_points_ply(
     path: Path, points: np.ndarray, colours: np.ndarray | None = None, properties: Mapping[str, np.ndarray] = {},
     comment: str = "",
 ) -> None:
-    """Binary little-endian PLY: float x, y, z, optional uchar red, green, blue (``colours`` in [0, 1])
-    and one scalar vertex property per entry of ``properties`` (its dtype kept)."""
+    """Binary little-endian PLY: double x, y, z, optional uchar red, green, blue (``colours`` in [0, 1])
+    and one scalar vertex property per entry of ``properties`` (its dtype kept).
+
+    Positions are written at full precision, so that a cloud read back is the cloud written: points mode on
+    ``--load-config``'s files counts what it counted (float32 had moved a count by one), and a scene far from
+    its frame's origin (georeferenced poses) keeps its millimetres."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
     if colours is not None:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     columns = {name: np.asarray(values).reshape(-1) for name, values in properties.items()}
