@@ -40,9 +40,9 @@ from nerfstudio.scripts.train import _set_random_seed
 from cropnerf_ns.cli._output import write_text_atomic
 from cropnerf_ns.method_configs import METHODS
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
-from heldout_iou import score_heldout
+from heldout_iou import score_heldout, score_text
 
-Row = Dict[str, float]
+Row = Dict[str, Optional[float]]
 
 
 @dataclass
@@ -70,8 +70,7 @@ def evaluate(trainer: Trainer, exact_masks: Path) -> Row:
     """Held-out metrics of the trainer's current model, pooled as ``ns-eval`` pools them."""
     scores = score_heldout(trainer.pipeline, exact_masks)
     trainer.pipeline.train()
-    value = lambda key: float("nan") if scores[key] is None else scores[key]  # noqa: E731
-    return {"iou": value("iou_masks"), "iou_exact": value("iou_exact"), "psnr": scores["psnr"]}
+    return {"iou": scores["iou_masks"], "iou_exact": scores["iou_exact"], "psnr": scores["psnr"]}
 
 
 def run_scene(scene: Path, exact_masks: Path, args: Benchmark, output_dir: Path) -> List[Row]:
@@ -94,7 +93,7 @@ def run_scene(scene: Path, exact_masks: Path, args: Benchmark, output_dir: Path)
         row = {"iterations": step + 1, "seconds": paused - clock["start"] - clock["paused"],
                **evaluate(trainer, exact_masks)}
         rows.append(row)
-        print(f"{scene.name}: {row['iterations']:6d} it  IoU {row['iou']:.3f} (exact masks {_text(row['iou_exact'])})"
+        print(f"{scene.name}: {row['iterations']:6d} it  IoU {score_text(row['iou'])} (exact masks {score_text(row['iou_exact'])})"
               f"  PSNR {row['psnr']:.2f} dB"
               f"  ({row['seconds']:.0f} s training)", flush=True)  # fmt: skip
         clock["paused"] += time.perf_counter() - paused
@@ -111,10 +110,6 @@ def run_scene(scene: Path, exact_masks: Path, args: Benchmark, output_dir: Path)
     return rows
 
 
-def _text(value: float) -> str:
-    return "n/a" if value != value else f"{value:.3f}"  # NaN: no exact masks
-
-
 def markdown(args: Benchmark, results: Dict[str, List[Row]]) -> str:
     """The results as a Markdown section: the command, then one table per scene."""
     command = " ".join(shlex.quote(a) for a in ["python", "benchmarks/crop_iou.py", *sys.argv[1:]])
@@ -122,7 +117,7 @@ def markdown(args: Benchmark, results: Dict[str, List[Row]]) -> str:
     for scene, rows in results.items():
         lines += [f"{scene}:", "", "| iterations | held-out crop IoU | against exact masks | PSNR (dB) | training time (s) |",
                   "|---:|---:|---:|---:|---:|"]
-        lines += [f"| {r['iterations']:.0f} | {r['iou']:.3f} | {_text(r['iou_exact'])} | {r['psnr']:.2f} | {r['seconds']:.0f} |"
+        lines += [f"| {r['iterations']:.0f} | {score_text(r['iou'])} | {score_text(r['iou_exact'])} | {r['psnr']:.2f} | {r['seconds']:.0f} |"
                   for r in rows]
         lines.append("")
     return "\n".join(lines)

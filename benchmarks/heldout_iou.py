@@ -85,6 +85,11 @@ def score_heldout(pipeline, exact_masks: Path) -> Dict[str, object]:
             "views_masked": masked, "views_exact": views_exact, "views": views}
 
 
+def score_text(value: Optional[float]) -> str:
+    """A pooled score as printed: three decimals, ``n/a`` where no view scored it (None)."""
+    return "n/a" if value is None else f"{value:.3f}"
+
+
 def _ratio(metrics: Dict[str, float]) -> Optional[float]:
     union = metrics.get("crop_union", 0.0)
     return metrics["crop_overlap"] / union if union > 0 else None
@@ -108,11 +113,10 @@ def main() -> None:
             print("  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
     except ExportError as err:
         raise SystemExit(f"error: {err}") from None
-    text = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
     print(f"held-out views {len(result['views'])} ({result['views_masked']} masked, {result['views_exact']} with an"
-          f" exact mask in {result['exact_masks']}): IoU against the scene's masks {text(result['iou_masks'])},"
-          f" against exact masks {text(result['iou_exact'])} (a perfect model: {text(result['iou_perfect'])}),"
-          f" PSNR {text(result['psnr'])} dB")
+          f" exact mask in {result['exact_masks']}): IoU against the scene's masks {score_text(result['iou_masks'])},"
+          f" against exact masks {score_text(result['iou_exact'])} (a perfect model: {score_text(result['iou_perfect'])}),"
+          f" PSNR {score_text(result['psnr'])} dB")
     if args.json is not None:
         write_json_atomic(args.json, result)
 
