@@ -3,6 +3,7 @@
     python benchmarks/counting_accuracy.py --cache-dir /tmp/cropnerf-scenes                 # dev and blender-dev
     python benchmarks/counting_accuracy.py --cache-dir DIR --splits test                    # the frozen test split
     python benchmarks/counting_accuracy.py --cache-dir DIR --sensitivity                    # every parameter +-30 %
+    python benchmarks/counting_accuracy.py --cache-dir DIR --sensitivity --parameters size_probe  # some of them
     python benchmarks/counting_accuracy.py --cache-dir DIR --size-scale                     # diameter x 0.5 .. 2
     python benchmarks/counting_accuracy.py --cache-dir DIR --size-curve                     # one partition per size
 
@@ -37,7 +38,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import open3d as o3d
@@ -294,8 +295,10 @@ def case_table(rows: list[dict], names: list[str]) -> str:
     return "\n".join(lines)
 
 
-def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
-    """``sensitivity``: each numeric parameter at 0.7 and 1.3 times its default; ``size``: the estimated
+def sweep_configs(
+    kind: str, parameters: Sequence[str] = TUNABLE
+) -> list[tuple[str, CountingConfig, float | None]]:
+    """``sensitivity``: each of ``parameters`` at 0.7 and 1.3 times its default; ``size``: the estimated
     diameter replaced by 0.5 .. 2 times itself (then checked and corrected as always); ``curve``: one
     partition at each of 0.5 .. 2 times the estimate, no correction (how steep the count is in the size)."""
     default = CountingConfig()
@@ -305,7 +308,7 @@ def sweep_configs(kind: str) -> list[tuple[str, CountingConfig, float | None]]:
     if kind == "curve":
         fixed = replace(default, size_passes=1)
         return configs + [(f"fixed x{f}", fixed, f) for f in (0.5, 0.7, 0.85, 1.0, 1.2, 1.4, 2.0)]
-    for name in TUNABLE:
+    for name in parameters:
         value = getattr(default, name)
         for f in (0.7, 1.3):
             moved = type(value)(round(value * f)) if isinstance(value, int) else value * f
@@ -329,6 +332,8 @@ def main() -> None:
     sweep.add_argument("--size-scale", action="store_true", help="the estimated diameter x 0.5, 0.7, 1.4, 2")
     sweep.add_argument("--size-curve", action="store_true",
                        help="one partition at 0.5 .. 2 x the estimated diameter, no size correction")
+    parser.add_argument("--parameters", nargs="+", choices=TUNABLE, default=list(TUNABLE), metavar="NAME",
+                        help="--sensitivity: only these CountingConfig fields (default: every tunable one)")
     parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
                         help="override CountingConfig fields for every config (e.g. max_span=1.8)")
     add_output_arguments(parser)
@@ -337,7 +342,8 @@ def main() -> None:
     overrides = {k: type(getattr(CountingConfig(), k))(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     sweeping = args.sensitivity or args.size_scale or args.size_curve
     if sweeping:
-        configs = sweep_configs("size" if args.size_scale else "curve" if args.size_curve else "sensitivity")
+        configs = sweep_configs("size" if args.size_scale else "curve" if args.size_curve else "sensitivity",
+                                args.parameters)
         names = args.scenes or list(SENSITIVITY_CASES)
         presets, degradations = tuple(args.presets or ("moderate",)), ["none"]
     else:

@@ -13,6 +13,8 @@ from cropnerf_ns.counting.size import (
     corrected_size,
     extent_diameter,
     instance_extents,
+    Probe,
+    next_partition,
     next_size,
     robust_diameter,
 )
@@ -94,7 +96,9 @@ def test_the_size_does_not_grow_with_the_spacing_of_the_crop_cloud():
 def test_a_known_instance_diameter_replaces_the_estimate_and_is_checked_like_it():
     crop, cameras, masks, true_diameter = _sphere_scene()
     near = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.95 * true_diameter))
-    assert near.diameter_passes == (0.95 * true_diameter,)
+    # it agrees with its one instance, and the probe at half of it cuts the sphere in pieces: it stands
+    assert near.diameter_passes == (0.95 * true_diameter, 0.5 * 0.95 * true_diameter)
+    assert near.instance_diameter == 0.95 * true_diameter
     assert near.count == 1
     # 0.05 for a 6 cm sphere: its one instance reads 1.2 times the size, so the check takes the sphere's own
     low = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.05))
@@ -112,6 +116,27 @@ def test_every_tunable_parameter_is_validated_and_recorded():
             CountingConfig(**{name: -1})
     with pytest.raises(ValueError, match="instance_diameter"):
         CountingConfig(instance_diameter=0.0)
+    for shrink in (0.0, 1.0):
+        with pytest.raises(ValueError, match="size_probe must be between 0 and 1"):
+            CountingConfig(size_probe=shrink)
+
+
+def test_twice_the_size_of_touching_crops_whose_masks_merge_is_found_by_the_probe():
+    """Six touching crops (a 2 x 3 block), their masks merged in pairs in two views of three: cut with twice
+    their size the instances are the pairs; the probe at half of it finds the crops whole."""
+    radius = 0.03
+    centers = np.array([(x, y, 0.0) for x in (-radius, radius) for y in (-2 * radius, 0.0, 2 * radius)])
+    rng = np.random.default_rng(RNG_SEED)
+    crop = np.concatenate([sphere_points(c, radius, 0.003, rng) for c in centers])
+    cameras = ring_cameras(16, 0.7, 0.35)
+    masks = [render_mask(c, centers, [radius] * 6)[0] for c in cameras]
+    masks = [np.where(m > 0, (m - 1) // 2 + 1, 0) if k % 3 else m for k, m in enumerate(masks)]
+    twice = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=4 * radius))
+    assert twice.count == 6
+    assert twice.instance_diameter == pytest.approx(2 * radius) == twice.diameter_passes[-1]
+    # without the probe (at 0.99 of 2 d: 1.49 d was tried, so none is made) the pairs stay
+    unprobed = CountingConfig(instance_diameter=4 * radius, size_probe=0.99)
+    assert count_instances(crop, crop, cameras, masks, unprobed).count == 3
 
 
 def test_extent_diameter_of_a_sampled_sphere_is_its_diameter_and_instances_are_measured_apart():
@@ -204,3 +229,26 @@ def test_a_correction_that_turns_back_is_halved_and_none_multiplies_the_count():
     assert next_size([2.0, 1.0, 0.7], [10, 20, 25], 0.5) == (None, 1)
     # but a landing after a halved step back is no cascade
     assert next_size([0.5, 1.125, 0.9], [106, 16, 20], 0.8) == (0.8, 2)
+
+
+def test_the_size_settled_on_is_probed_at_half_and_kept_unless_the_probe_finds_whole_crops():
+    # the estimate agrees: probe at half of it (the partition to keep meanwhile is the estimate's)
+    assert next_partition([1.0], [20], None, None, 0.5) == (0.5, 0, Probe(1, 0))
+    # the probe comes apart in pieces (they read larger than it): the estimate stands
+    assert next_partition([1.0, 0.5], [20, 70], 0.73, Probe(1, 0), 0.5) == (None, 0, Probe(1, 0))
+    # apple_71_severe at twice the estimate: the probe at the estimate agrees, 43 -> 140 instances (within 4x)
+    assert next_partition([2.0, 1.0], [43, 140], None, Probe(1, 0), 0.5) == (None, 1, Probe(1, 0))
+    # whole crops but more than the square of the shrink more instances: pieces all the same
+    assert next_partition([2.0, 1.0], [43, 180], None, Probe(1, 0), 0.5) == (None, 0, Probe(1, 0))
+    # the probe's smallest instances read smaller than it: crops cut in two (long crops probed at half their
+    # size come out in halves), and the size probed stands
+    assert next_partition([2.0, 1.0], [20, 60], 0.8, Probe(1, 0), 0.5) == (None, 0, Probe(1, 0))
+    # a size reached from below (pieces corrected up) is not probed: half of it was tried already
+    assert next_partition([0.5, 0.74, 1.0], [106, 30, 20], None, None, 0.5) == (None, 2, None)
+    # a second landing in a row stops on the size before the first, which is probed unless a size as small was
+    # tried (two touching crops' masks merged, twice their size: 2.0 -> 1.49 -> 1.07 stops on 2.0)
+    assert next_partition([2.0, 1.49], [3, 4], 1.07, None, 0.5) == (1.0, 0, Probe(2, 0))
+    assert next_partition([2.0, 1.49, 1.0], [3, 4, 6], None, Probe(2, 0), 0.5) == (None, 2, Probe(2, 0))
+    assert next_partition([1.0, 0.47], [146, 967], None, None, 0.5) == (None, 0, None)
+    # corrections before the probe follow next_size
+    assert next_partition([1.0], [20], 1.4, None, 0.5) == next_size([1.0], [20], 1.4) + (None,)

@@ -84,13 +84,13 @@ def test_the_size_estimate_is_near_the_true_diameter_and_a_known_one_counts_righ
 
 @pytest.mark.parametrize("name", list(SCENES))
 def test_a_size_wrong_by_half_or_twice_changes_the_count_by_at_most_15_percent(scenes, name):
-    # issue 7: the estimate from the masks is scaled by 0.5, 0.7 and 2 (as benchmarks/counting_accuracy.py
+    # issue 7: the estimate from the masks is scaled by 0.5, 0.7, 1.4 and 2 (as benchmarks/counting_accuracy.py
     # --size-scale does). The partition measures its instances, finds them inconsistent with the size it was
     # given (crops in pieces, or pairs merged) and re-runs with their size.
     _, crop, env, cameras, masks, scale, _ = scenes[name]
     base = count_instances(crop, env, cameras, masks, CountingConfig(), scale)
     estimate = base.diameter_passes[0]
-    for factor in (0.5, 0.7, 2.0):
+    for factor in (0.5, 0.7, 1.4, 2.0):
         scaled = count_instances(crop, env, cameras, masks, CountingConfig(instance_diameter=factor * estimate), scale)
         assert scaled.diameter_passes[0] == pytest.approx(factor * estimate)
         assert abs(scaled.count - base.count) <= 0.15 * base.count, (factor, scaled.count, base.count)

@@ -37,6 +37,8 @@ FRACTIONS: tuple[str, ...] = (
     "min_seen_area", "min_instance_points", "elongation_quantile",
 )
 """Parameters that are shares (0 to 1); the others are counts (>= 1), tolerances (>= 0) or positive."""
+_SHRINKS = ("size_probe",)
+"""Factors that make a size smaller: strictly between 0 and 1."""
 _NON_NEGATIVE = ("depth_tolerance", "boundary_px", "min_disagreement", "round_excess")
 _AT_LEAST_ONE = (
     "dbscan_min_points", "num_subclusters", "size_views", "size_min_samples", "max_raster_width", "size_passes",
@@ -109,9 +111,10 @@ class CountingConfig:
     instance_extents`). When their ``size_check_quantile`` is smaller than the diameter assumed by more than a
     factor ``1 + size_tolerance``, the size was too large (isolated crops whole, touching ones merged): it
     re-runs with a smaller size. At the estimated size that quartile read 0.92 to 1.12 of it on blender-dev,
-    at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73 (measured before the rim cells counted half; since,
-    ``apple_71_severe`` at twice the smaller estimate reads 0.86 and keeps that size:
-    ``benchmarks/results/counting_size_scale.md``, section of stop 28)."""
+    at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73 (measured before the cuts of two-crop shapes and
+    before the rim cells counted half; read after the cuts since stop 29, ``apple_71_severe`` at 1.4 times
+    reads 0.77 and lands; at twice 0.83 and keeps that size, which ``size_probe`` then finds:
+    ``benchmarks/results/counting_size_scale.md``, section of stop 29)."""
     size_check_quantile: float = 0.25
     """... the quantile of the instances' extents compared: the smaller instances are the single crops (the
     median cannot see a size too large under severe masks, where merged masks inflate the larger extents as
@@ -140,6 +143,16 @@ class CountingConfig:
     and blender-dev counts it fired at the estimate on three (``apple_71_oversplit``, whose masks cut in two
     make the estimate small, 172 -> 166 of 158; ``rgb_cotton_42_moderate`` 24 -> 22 of 23; ``dev-cotton-11``
     oversplit 21 of 20 both)."""
+    size_probe: float = 0.5
+    """The size the partitions settle on is tried again at this fraction of it, unless a size that small was
+    tried (:func:`cropnerf_ns.counting.size.next_partition`): cut with half the true size, crops come apart in
+    pieces that read larger than the size (1.4 to 1.5 of it; long crops in halves that read smaller), so the
+    size stands; cut with half of twice the true size, crops are whole and it is taken. Twice the estimate on ``apple_71_severe`` (blender-dev, a dense
+    tree under severe masks) leaves no crop isolated, and its extents agree with it (43 of 158 without the
+    probe, 140 with, the count at the estimate). Half, not 0.7: below a right size two guards then refuse the
+    probe, the pieces' extent and the count (at half the size it is 4 to 6.6 times the count, over the square
+    of the shrink; at 0.7 times, 1.3 to 2.1 times, within it; ``counting_size_curve.md``). One more partition
+    per count, at half the size: 7 s -> 12 s per count on three blender-dev and dev cases of 20 to 82 crops."""
     size_passes: int = 4
     """Most partitions per count: from half the true size the pieces' median takes two re-runs (0.5, 0.74, 1.0)
     and the weighted check one more; from twice it one landing settles it; the last partition is kept if none
@@ -242,6 +255,8 @@ class CountingConfig:
                 ok, rule = value >= 0, ">= 0"
             elif f.name in FRACTIONS:
                 ok, rule = 0 <= value <= 1, "within 0-1"
+            elif f.name in _SHRINKS:
+                ok, rule = 0 < value < 1, "between 0 and 1 (exclusive)"
             else:
                 ok, rule = value > 0, "> 0"
             if not ok:

@@ -18,15 +18,17 @@ scale-free and with no per-crop parameter:
    are about ``subcluster_size * d`` across (k-means started from the occupied
    voxels of that side), so their number follows the supercluster's extent
    instead of a fixed K that caps the count of chained clusters. The
-   partition then measures ``d`` against the 3D extent of the instances it
-   found and re-runs with a corrected size when they disagree (crops cut in
-   pieces: a median extent above ``1 + size_pieces`` times ``d``, or the
-   instances holding the fewest points above ``1 + size_pieces_weighted``; merged
-   neighbours: isolated crops, the lower quartile, below ``d / (1 +
-   size_tolerance)``, and holding points, not fragments;
-   :func:`cropnerf_ns.counting.size.corrected_size`, a
-   correction that turns back halved), so a size wrong by half or twice
-   costs a re-run, not a multiplied count.
+   partition (after steps 2 to 7) then measures ``d`` against the 3D extent
+   of the instances it found and re-runs with a corrected size when they
+   disagree (crops cut in pieces: a median extent above ``1 + size_pieces``
+   times ``d``, or the instances holding the fewest points above ``1 +
+   size_pieces_weighted``; merged neighbours: isolated crops, the lower
+   quartile, below ``d / (1 + size_tolerance)``, and holding points, not
+   fragments; :func:`cropnerf_ns.counting.size.corrected_size`, a
+   correction that turns back halved). The size they settle on is probed
+   at ``size_probe`` times itself, and given up when the probe's crops are
+   whole (:func:`cropnerf_ns.counting.size.next_partition`). So a size
+   wrong by half or twice costs a re-run, not a multiplied count.
 2. *Votes by real visibility*: a view votes on a pair only with labels that
    hold a majority of each subcluster's visible area, weighted by both
    reliabilities (``r = v c``); a same-label vote counts less when the mask
@@ -94,7 +96,7 @@ from cropnerf_ns.counting.size import (
     extent_diameter,
     instance_extents,
     length_factor,
-    next_size,
+    next_partition,
 )
 from cropnerf_ns.data.cameras import Camera
 
@@ -141,7 +143,8 @@ class CountingResult:
     """cropnerf+: the instance diameter the count used (scene units); None for the paper variants."""
     diameter_passes: tuple[float, ...] = ()
     """cropnerf+: the diameter of every partition, in order: the estimate from the masks (or
-    ``config.instance_diameter``), then each size the previous partition's instances measured."""
+    ``config.instance_diameter``), then each size the previous partition's instances measured, or a probe at
+    ``config.size_probe`` times the size they settled on (:func:`cropnerf_ns.counting.size.next_partition`)."""
     elongation: float | None = None
     """cropnerf+: the elongation of the crop's mask regions (1: round; span limits grow beyond
     ``1 + round_excess``, :func:`cropnerf_ns.counting.size.length_factor`)."""
@@ -222,21 +225,21 @@ def count_instances(
         diameter, elongation = config.instance_diameter or estimate.diameter, estimate.elongation
     passes: list[float] = []
     counts: list[int] = []
-    partitions: list[tuple[np.ndarray, np.ndarray, int, int]] = []
-    keep = 0
+    partitions: list[tuple[np.ndarray, int, int]] = []
+    keep, probe = 0, None
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
         partitions.append(_partition(cameras, masks, clouds, eps, diameter, elongation, config, report))
         if diameter is None:
             break
         passes.append(diameter)
-        labels_now = partitions[-1][0]  # before the cuts of step 6: they answer a size too large themselves
+        labels_now = partitions[-1][0]
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
         extents, num_points = instance_extents(points, labels_now)
         proposed = corrected_size(diameter, extents, config, num_points)
-        diameter, keep = next_size(passes, counts, proposed)
+        diameter, keep, probe = next_partition(passes, counts, proposed, probe, config.size_probe)
         if diameter is None:
             break
-    _, point_label, num_super, num_sub = partitions[keep]
+    point_label, num_super, num_sub = partitions[keep]
     diameter = passes[keep] if passes else None
     labels = np.full(n_input, -1, dtype=np.int64)
     labels[kept] = point_label
@@ -262,10 +265,9 @@ def count_instances(
 def _partition(
     cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, eps: float, diameter: float | None,
     elongation: float, config: CountingConfig, report: Progress,
-) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Instance per point of ``clouds.crop`` (-1 = dropped) before and after cropnerf+'s cuts of two-crop shapes
-    (:mod:`cropnerf_ns.counting.shape`), superclusters and subclusters, for one diameter (span limits in
-    :func:`cropnerf_ns.counting.size.length_factor` of it and the crop's ``elongation``).
+) -> tuple[np.ndarray, int, int]:
+    """Instance per point of ``clouds.crop`` (-1 = dropped), superclusters and subclusters, for one diameter
+    (span limits in :func:`cropnerf_ns.counting.size.length_factor` of it and the crop's ``elongation``).
 
     ``clouds.subcluster`` holds the DBSCAN superclusters; cropnerf+ regroups them
     and cuts subclusters of ``subcluster_size * diameter``, the paper variants
@@ -294,28 +296,20 @@ def _partition(
 
     centroids = _subcluster_centroids(points, sub, num_sub)
     community = np.full(num_sub, -1, dtype=np.int64)
-    cut = community.copy()
-    next_id = next_cut = 0
+    next_id = 0
     for g in range(num_super):
         members = np.flatnonzero(sub_group == g)
         local, affinity = _merge(evidence, members, centroids[members], diameter, length, config)
-        pieces = local
         if config.variant == "cropnerf+":
             local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, length,
                                       config)
-            pieces = split_elongated(local, centroids[members], config.split_span * length, config)
-            pieces = attach_unowned(pieces, members, evidence, affinity, centroids[members], diameter, length,
-                                    config)
+            local = split_elongated(local, centroids[members], config.split_span * length, config)
+            local = attach_unowned(local, members, evidence, affinity, centroids[members], diameter, length,
+                                   config)
         next_id = _place(community, members, local, next_id)
-        next_cut = _place(cut, members, pieces, next_cut)
     if config.variant != "cropnerf+":
-        return community[sub], cut[sub], num_super, num_sub
-    return (
-        drop_sparse_instances(community[sub], config.min_instance_points),
-        drop_sparse_instances(cut[sub], config.min_instance_points),
-        num_super,
-        num_sub,
-    )
+        return community[sub], num_super, num_sub
+    return drop_sparse_instances(community[sub], config.min_instance_points), num_super, num_sub
 
 
 def _place(community: np.ndarray, members: np.ndarray, local: np.ndarray, first: int) -> int:

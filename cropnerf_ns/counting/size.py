@@ -21,6 +21,11 @@ points (fragments and partly reconstructed crops of a NeRF cloud read small
 too, but hold few points). The count re-runs with the
 corrected size (at most ``size_passes`` partitions in all; :func:`next_size`
 halves a correction that turns back and refuses one that multiplies the count).
+Where no crop is isolated (a dense tree under severe masks at twice the size,
+every instance a merged group), the extents agree with a size too large; so
+the size the partitions settle on is probed at a fraction of itself, and given
+up when the probe's crops come out whole instead of in pieces
+(:func:`next_partition`).
 """
 
 from __future__ import annotations
@@ -170,7 +175,11 @@ def corrected_size(
       extents as much as the excess size does (at twice the size it read up to
       1.13 of it, the lower quartile 0.47 to 0.73, before the rim cells of
       :func:`cropnerf_ns.counting.evidence.region_diameters` counted half; since,
-      0.86 on ``apple_71_severe``, over the bar). The small instances must
+      0.83 on ``apple_71_severe``, on the bar: :func:`next_partition`'s probe
+      finds that size). The extents are read after the cuts of two-crop
+      shapes (:mod:`cropnerf_ns.counting.shape`): before them, at 1.4 times the
+      size on the severe trees, merged pairs read as one crop of about that
+      size (``apple_71_severe``: lower quartile 0.97 before, 0.77 after). The small instances must
       also hold points: the weighted ``size_landing`` quantile must be as
       small. Fragments and partly reconstructed crops of a NeRF cloud read
       small but hold few points; a size too large leaves whole crops small.
@@ -215,3 +224,35 @@ def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | 
         if proposed is not None and (proposed - now) * (now - before) < 0:
             return float(np.sqrt(proposed * now)), last
     return proposed, last
+
+
+class Probe(NamedTuple):
+    """A partition made at a fraction of a size that the search stopped on."""
+
+    at: int
+    """Index of the probe in the sizes partitioned."""
+    base: int
+    """Index of the size it probes."""
+
+
+def next_partition(
+    passes: Sequence[float], counts: Sequence[int], proposed: float | None, probe: Probe | None, size_probe: float
+) -> tuple[float | None, int, Probe | None]:
+    """:func:`next_size` with a probe below the size it stops on: the next diameter (None: stop), the index in
+    ``passes`` of the partition to keep if no other follows, and the probe (None until made).
+
+    When the sizes stop on one and no size at or below ``size_probe`` times it was partitioned yet, it is
+    probed there, once. Cut smaller than the crops, the probe's instances are pieces that read larger than it,
+    or crops cut in two whose halves read smaller: the size probed stands. If the probe agrees with its own
+    size (its :func:`corrected_size`, ``proposed``, is None) and the count grew by at most the square of the
+    shrink, the size probed was too large and the probe is kept. Twice the true size in a dense tree under
+    severe masks leaves no crop isolated: every instance is a merged group that reads like one crop of the
+    size assumed, which the extents cannot tell from a right size, but the probe at half of it can.
+    """
+    if probe is not None and probe.at == len(passes) - 1:
+        grown = counts[probe.at] > counts[probe.base] * (passes[probe.base] / passes[probe.at]) ** 2
+        return None, probe.base if proposed is not None or grown else probe.at, probe
+    diameter, keep = next_size(passes, counts, proposed)
+    if diameter is None and probe is None and min(passes) > size_probe * passes[keep]:
+        return size_probe * passes[keep], keep, Probe(len(passes), keep)
+    return diameter, keep, probe
