@@ -10,10 +10,10 @@ import pytest
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
 from cropnerf_ns.counting.size import (
+    Probe,
     corrected_size,
     extent_diameter,
     instance_extents,
-    Probe,
     next_partition,
     next_size,
     robust_diameter,
