@@ -10,7 +10,6 @@ import pytest
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
 from cropnerf_ns.counting.size import (
-    Probe,
     corrected_size,
     extent_diameter,
     instance_extents,
@@ -233,22 +232,22 @@ def test_a_correction_that_turns_back_is_halved_and_none_multiplies_the_count():
 
 def test_the_size_settled_on_is_probed_at_half_and_kept_unless_the_probe_finds_whole_crops():
     # the estimate agrees: probe at half of it (the partition to keep meanwhile is the estimate's)
-    assert next_partition([1.0], [20], None, None, 0.5) == (0.5, 0, Probe(1, 0))
+    assert next_partition([1.0], [20], None, None, 0.5) == (0.5, 0, 0)
     # the probe comes apart in pieces (they read larger than it): the estimate stands
-    assert next_partition([1.0, 0.5], [20, 70], 0.73, Probe(1, 0), 0.5) == (None, 0, Probe(1, 0))
+    assert next_partition([1.0, 0.5], [20, 70], 0.73, 0, 0.5) == (None, 0, 0)
     # apple_71_severe at twice the estimate: the probe at the estimate agrees, 43 -> 140 instances (within 4x)
-    assert next_partition([2.0, 1.0], [43, 140], None, Probe(1, 0), 0.5) == (None, 1, Probe(1, 0))
+    assert next_partition([2.0, 1.0], [43, 140], None, 0, 0.5) == (None, 1, 0)
     # whole crops but more than the square of the shrink more instances: pieces all the same
-    assert next_partition([2.0, 1.0], [43, 180], None, Probe(1, 0), 0.5) == (None, 0, Probe(1, 0))
+    assert next_partition([2.0, 1.0], [43, 180], None, 0, 0.5) == (None, 0, 0)
     # the probe's smallest instances read smaller than it: crops cut in two (long crops probed at half their
     # size come out in halves), and the size probed stands
-    assert next_partition([2.0, 1.0], [20, 60], 0.8, Probe(1, 0), 0.5) == (None, 0, Probe(1, 0))
+    assert next_partition([2.0, 1.0], [20, 60], 0.8, 0, 0.5) == (None, 0, 0)
     # a size reached from below (pieces corrected up) is not probed: half of it was tried already
     assert next_partition([0.5, 0.74, 1.0], [106, 30, 20], None, None, 0.5) == (None, 2, None)
     # a second landing in a row stops on the size before the first, which is probed unless a size as small was
     # tried (two touching crops' masks merged, twice their size: 2.0 -> 1.49 -> 1.07 stops on 2.0)
-    assert next_partition([2.0, 1.49], [3, 4], 1.07, None, 0.5) == (1.0, 0, Probe(2, 0))
-    assert next_partition([2.0, 1.49, 1.0], [3, 4, 6], None, Probe(2, 0), 0.5) == (None, 2, Probe(2, 0))
+    assert next_partition([2.0, 1.49], [3, 4], 1.07, None, 0.5) == (1.0, 0, 0)
+    assert next_partition([2.0, 1.49, 1.0], [3, 4, 6], None, 0, 0.5) == (None, 2, 0)
     assert next_partition([1.0, 0.47], [146, 967], None, None, 0.5) == (None, 0, None)
     # corrections before the probe follow next_size
     assert next_partition([1.0], [20], 1.4, None, 0.5) == next_size([1.0], [20], 1.4) + (None,)

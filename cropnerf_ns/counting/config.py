@@ -147,9 +147,9 @@ class CountingConfig:
     """The size the partitions settle on is tried again at this fraction of it, unless a size that small was
     tried (:func:`cropnerf_ns.counting.size.next_partition`): cut with half the true size, crops come apart in
     pieces that read larger than the size (1.4 to 1.5 of it; long crops in halves that read smaller), so the
-    size stands; cut with half of twice the true size, crops are whole and it is taken. Twice the estimate on ``apple_71_severe`` (blender-dev, a dense
-    tree under severe masks) leaves no crop isolated, and its extents agree with it (43 of 158 without the
-    probe, 140 with, the count at the estimate). Half, not 0.7: below a right size two guards then refuse the
+    size stands; cut with half of twice the true size, crops are whole and it is taken. Twice the estimate on
+    ``apple_71_severe`` (blender-dev, a dense tree under severe masks) leaves no crop isolated, and its extents
+    agree with it (43 of 158 without the probe, 140 with, the count at the estimate). Half, not 0.7: below a right size two guards then refuse the
     probe, the pieces' extent and the count (at half the size it is 4 to 6.6 times the count, over the square
     of the shrink; at 0.7 times, 1.3 to 2.1 times, within it; ``counting_size_curve.md``). One more partition
     per count, at half the size: 7 s -> 12 s per count on three blender-dev and dev cases of 20 to 82 crops."""

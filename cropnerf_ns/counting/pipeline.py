@@ -226,7 +226,7 @@ def count_instances(
     passes: list[float] = []
     counts: list[int] = []
     partitions: list[tuple[np.ndarray, int, int]] = []
-    keep, probe = 0, None
+    keep, probed = 0, None
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
         partitions.append(_partition(cameras, masks, clouds, eps, diameter, elongation, config, report))
         if diameter is None:
@@ -236,7 +236,7 @@ def count_instances(
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
         extents, num_points = instance_extents(points, labels_now)
         proposed = corrected_size(diameter, extents, config, num_points)
-        diameter, keep, probe = next_partition(passes, counts, proposed, probe, config.size_probe)
+        diameter, keep, probed = next_partition(passes, counts, proposed, probed, config.size_probe)
         if diameter is None:
             break
     point_label, num_super, num_sub = partitions[keep]

@@ -217,7 +217,7 @@ def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | 
     last = len(passes) - 1
     if last >= 1:
         before, now = passes[-2], passes[-1]
-        if now < before and counts[-1] > counts[-2] * (before / now) ** 2:
+        if now < before and _multiplied(passes, counts, -2, -1):
             return None, last - 1
         if proposed is not None and proposed < now < before and (last == 1 or passes[-3] >= before):
             return None, last - 1
@@ -226,20 +226,12 @@ def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | 
     return proposed, last
 
 
-class Probe(NamedTuple):
-    """A partition made at a fraction of a size that the search stopped on."""
-
-    at: int
-    """Index of the probe in the sizes partitioned."""
-    base: int
-    """Index of the size it probes."""
-
-
 def next_partition(
-    passes: Sequence[float], counts: Sequence[int], proposed: float | None, probe: Probe | None, size_probe: float
-) -> tuple[float | None, int, Probe | None]:
+    passes: Sequence[float], counts: Sequence[int], proposed: float | None, probed: int | None, size_probe: float
+) -> tuple[float | None, int, int | None]:
     """:func:`next_size` with a probe below the size it stops on: the next diameter (None: stop), the index in
-    ``passes`` of the partition to keep if no other follows, and the probe (None until made).
+    ``passes`` of the partition to keep if no other follows, and the index of the size probed (None until a
+    probe is made; the probe is then the last partition, and the search stops after it).
 
     When the sizes stop on one and no size at or below ``size_probe`` times it was partitioned yet, it is
     probed there, once. Cut smaller than the crops, the probe's instances are pieces that read larger than it,
@@ -249,10 +241,16 @@ def next_partition(
     severe masks leaves no crop isolated: every instance is a merged group that reads like one crop of the
     size assumed, which the extents cannot tell from a right size, but the probe at half of it can.
     """
-    if probe is not None and probe.at == len(passes) - 1:
-        grown = counts[probe.at] > counts[probe.base] * (passes[probe.base] / passes[probe.at]) ** 2
-        return None, probe.base if proposed is not None or grown else probe.at, probe
+    if probed is not None:
+        probe = len(passes) - 1
+        return None, probed if proposed is not None or _multiplied(passes, counts, probed, probe) else probe, probed
     diameter, keep = next_size(passes, counts, proposed)
-    if diameter is None and probe is None and min(passes) > size_probe * passes[keep]:
-        return size_probe * passes[keep], keep, Probe(len(passes), keep)
-    return diameter, keep, probe
+    if diameter is None and min(passes) > size_probe * passes[keep]:
+        return size_probe * passes[keep], keep, keep
+    return diameter, keep, None
+
+
+def _multiplied(passes: Sequence[float], counts: Sequence[int], before: int, now: int) -> bool:
+    """Whether shrinking the size from ``passes[before]`` to ``passes[now]`` raised the count by more than the
+    square of the shrink: cut ``k`` times smaller, an instance holds at most ``k^2`` crops by area."""
+    return counts[now] > counts[before] * (passes[before] / passes[now]) ** 2
