@@ -121,7 +121,7 @@ def test_long_crops_are_not_cut_by_the_span_limit_and_round_ones_read_round():
     masks = [render_mask(c, centers, [RADIUS] * 3, stretches=[stretch] * 3)[0] for c in cams]
     result = count_instances(crop, crop, cams, masks)
     assert result.elongation > 1.5 and result.count == 3
-    assert count_instances(crop, crop, cams, masks, CountingConfig(round_excess=1e9)).count > 6
+    assert count_instances(crop, crop, cams, masks, CountingConfig(round_excess=1e9)).count >= 6  # each in 2+
     # connected components join touching crops and read long: semantic-only masks keep the span limits in d
     assert count_instances(crop, crop, cams, masks, semantic_only=True).elongation == 1.0
     round_crop = sphere_points((0, 0, 0), RADIUS, SPACING, rng)

@@ -10,6 +10,7 @@ import pytest
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.counting import TUNABLE, CountingConfig, count_instances
 from cropnerf_ns.counting.size import (
+    bounded_landing,
     corrected_size,
     extent_diameter,
     instance_extents,
@@ -136,6 +137,45 @@ def test_twice_the_size_of_touching_crops_whose_masks_merge_is_found_by_the_prob
     # without the probe (at 0.99 of 2 d: 1.49 d was tried, so none is made) the pairs stay
     unprobed = CountingConfig(instance_diameter=4 * radius, size_probe=0.99)
     assert count_instances(crop, crop, cameras, masks, unprobed).count == 3
+
+
+def test_crops_held_in_part_read_small_but_the_masks_hold_the_landing():
+    """Twenty separate crops, ten of them held only in part (a cap, as a NeRF cloud holds a crop it saw badly),
+    under exact masks: the small instances call for a landing, which the masks' size holds at the estimate over
+    ``1 + size_tolerance`` (without that bound it landed at 0.58 of the true size)."""
+    radius = 0.02
+    centers = [((i % 5 - 2) * 3.2 * radius, (i // 5 - 1.5) * 3.2 * radius, 0.0) for i in range(20)]
+    rng = np.random.default_rng(0)
+    parts = []
+    for k, center in enumerate(centers):
+        shell = sphere_points((0, 0, 0), radius, 0.0015, rng)
+        if k < 10:
+            towards = rng.normal(size=3)
+            shell = shell[shell @ (towards / np.linalg.norm(towards)) > 0.75 * radius]
+        parts.append(np.asarray(center) + shell * (1 + 0.05 * rng.normal(size=(len(shell), 1))))
+    crop = np.concatenate(parts)
+    cameras = ring_cameras(16, 0.5, 0.3) + ring_cameras(8, 0.4, 0.4)
+    masks = [render_mask(c, centers, [radius] * 20)[0] for c in cameras]
+    result = count_instances(crop, crop, cameras, masks)
+    estimate, landing = result.diameter_passes[:2]
+    assert result.count == 20
+    assert landing == pytest.approx(estimate / (1 + CountingConfig().size_tolerance))
+    assert result.instance_diameter > 0.85 * 2 * radius
+
+
+def test_a_landing_stops_at_the_masks_size_and_one_they_agree_with_is_not_bounded():
+    floor = 1.0 / 1.2  # the masks' estimate 1, size_tolerance 0.2
+    # cotton-30-small's NeRF cloud: whole bolls held in part read small at the estimate; the masks hold the landing
+    assert bounded_landing(1.0, 0.73, floor) == pytest.approx(floor)
+    # a size set too large (twice the estimate): a landing down to the masks' size is theirs too
+    assert bounded_landing(2.0, 1.1, floor) == 1.1
+    assert bounded_landing(2.0, 0.6, floor) == pytest.approx(floor)
+    # at or below the masks' size already: no landing
+    assert bounded_landing(0.8, 0.6, floor) is None
+    # corrections up, agreement, and no estimate pass through
+    assert bounded_landing(1.0, 1.4, floor) == 1.4
+    assert bounded_landing(1.0, None, floor) is None
+    assert bounded_landing(1.0, 0.73, None) == 0.73
 
 
 def test_extent_diameter_of_a_sampled_sphere_is_its_diameter_and_instances_are_measured_apart():

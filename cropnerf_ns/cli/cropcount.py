@@ -69,9 +69,12 @@ from the masked views. The warning changes no count; points mode needs fewer mas
 (``benchmarks/results/sparse_masks.md``)."""
 LANDING_WARNING_SHARE = 0.8
 """``--load-config`` warns when the partition's size check kept a diameter below this share of the first one (the
-masks' estimate): on NeRF clouds every such landing measured so far cut crops in pieces (cotton-30-small: the
-estimate 0.042 counted 27 of 30, the landing at 0.026 counted 55; ``benchmarks/results/nerf_accuracy.md``), while
-points-mode clouds land correctly from a size too large. The warning changes no count."""
+masks' estimate, or ``--instance-diameter``): on NeRF clouds every such landing measured cut crops in pieces
+(cotton-30-small: the estimate 0.042 counted 27 of 30, the landing at 0.026 counted 55;
+``benchmarks/results/nerf_accuracy.md``), while points-mode clouds land correctly from a size too large. Landings
+now stop at the masks' estimate over ``1 + size_tolerance`` (0.83 of it,
+:func:`cropnerf_ns.counting.size.bounded_landing`), so from the estimate only a probe that was kept goes below this
+share. The warning changes no count."""
 
 
 class InputError(Exception):

@@ -114,7 +114,9 @@ class CountingConfig:
     at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73 (measured before the cuts of two-crop shapes and
     before the rim cells counted half; read after the cuts since stop 29, ``apple_71_severe`` at 1.4 times
     reads 0.77 and lands; at twice 0.83 and keeps that size, which ``size_probe`` then finds:
-    ``benchmarks/results/counting_size_scale.md``, section of stop 29)."""
+    ``benchmarks/results/counting_size_scale.md``, section of stop 29). The same tolerance bounds that smaller
+    size from below: at least the masks' estimate over ``1 + size_tolerance``
+    (:func:`cropnerf_ns.counting.size.bounded_landing`)."""
     size_check_quantile: float = 0.25
     """... the quantile of the instances' extents compared: the smaller instances are the single crops (the
     median cannot see a size too large under severe masks, where merged masks inflate the larger extents as

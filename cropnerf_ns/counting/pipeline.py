@@ -25,7 +25,9 @@ scale-free and with no per-crop parameter:
    size_pieces_weighted``; merged neighbours: isolated crops, the lower
    quartile, below ``d / (1 + size_tolerance)``, and holding points, not
    fragments; :func:`cropnerf_ns.counting.size.corrected_size`, a
-   correction that turns back halved). The size they settle on is probed
+   correction that turns back halved, a smaller size no lower than the
+   masks' estimate over ``1 + size_tolerance``,
+   :func:`cropnerf_ns.counting.size.bounded_landing`). The size they settle on is probed
    at ``size_probe`` times itself, and given up when the probe's crops are
    whole (:func:`cropnerf_ns.counting.size.next_partition`). So a size
    wrong by half or twice costs a re-run, not a multiplied count.
@@ -91,6 +93,7 @@ from cropnerf_ns.counting.partition import (
 from cropnerf_ns.counting.refine import attach_unowned, drop_sparse_instances, resolve_fragments
 from cropnerf_ns.counting.shape import split_elongated
 from cropnerf_ns.counting.size import (
+    bounded_landing,
     corrected_size,
     estimate_size,
     extent_diameter,
@@ -216,13 +219,14 @@ def count_instances(
     clouds = Clouds(
         points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
     )
-    diameter, elongation = None, 1.0
+    diameter, elongation, floor = None, 1.0, None
     if config.variant == "cropnerf+":
         estimate = estimate_size(
             cameras, clouds, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report),
             semantic_only,
         )
         diameter, elongation = config.instance_diameter or estimate.diameter, estimate.elongation
+        floor = estimate.diameter / (1.0 + config.size_tolerance)
     passes: list[float] = []
     counts: list[int] = []
     partitions: list[tuple[np.ndarray, int, int]] = []
@@ -236,6 +240,8 @@ def count_instances(
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
         extents, num_points = instance_extents(points, labels_now)
         proposed = corrected_size(diameter, extents, config, num_points)
+        if probed is None:
+            proposed = bounded_landing(diameter, proposed, floor)
         diameter, keep, probed = next_partition(passes, counts, proposed, probed, config.size_probe)
         if diameter is None:
             break

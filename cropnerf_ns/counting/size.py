@@ -21,6 +21,8 @@ points (fragments and partly reconstructed crops of a NeRF cloud read small
 too, but hold few points). The count re-runs with the
 corrected size (at most ``size_passes`` partitions in all; :func:`next_size`
 halves a correction that turns back and refuses one that multiplies the count).
+A smaller size goes no lower than the masks say a crop is (:func:`bounded_landing`):
+whole crops that a NeRF cloud holds only in part read small too.
 Where no crop is isolated (a dense tree under severe masks at twice the size,
 every instance a merged group), the extents agree with a size too large; so
 the size the partitions settle on is probed at a fraction of itself, and given
@@ -224,6 +226,22 @@ def next_size(passes: Sequence[float], counts: Sequence[int], proposed: float | 
         if proposed is not None and (proposed - now) * (now - before) < 0:
             return float(np.sqrt(proposed * now)), last
     return proposed, last
+
+
+def bounded_landing(assumed: float, proposed: float | None, floor: float | None) -> float | None:
+    """``proposed`` (:func:`corrected_size` of a partition cut with ``assumed``) with a landing, a smaller size,
+    held at ``floor`` (the masks' estimate over ``1 + size_tolerance``; None: no bound), and refused when
+    ``assumed`` is at or below it already. Corrections up are not bounded.
+
+    The masks say how large a crop is; the extents may read small for another reason than a size too large:
+    whole crops that a NeRF cloud holds only in part. Cut below the masks' size, such crops come apart at the
+    span limit, and the count climbs a cliff (``nerf_accuracy.py``'s cotton-30-small, 30 bolls: 26 to 28
+    from 1.1 down to 0.8 of the estimate, 41 at its landing, 0.73). A landing the masks agree with (a size
+    set too large by hand or by a correction) is not bounded: the estimate lies below it.
+    """
+    if proposed is None or floor is None or proposed >= assumed:
+        return proposed
+    return None if floor >= assumed else max(proposed, floor)
 
 
 def next_partition(
