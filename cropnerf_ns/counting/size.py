@@ -236,8 +236,8 @@ def bounded_landing(assumed: float, proposed: float | None, floor: float | None)
     The masks say how large a crop is; the extents may read small for another reason than a size too large:
     whole crops that a NeRF cloud holds only in part. Cut below the masks' size, such crops come apart at the
     span limit, and the count climbs a cliff (``nerf_accuracy.py``'s cotton-30-small, 30 bolls: 26 to 28
-    from 1.1 down to 0.8 of the estimate, 41 at its landing, 0.73). A landing the masks agree with (a size
-    set too large by hand or by a correction) is not bounded: the estimate lies below it.
+    from 1.1 down to 0.8 of the estimate, 41 at its landing, 0.73). A landing from a size set too large (by
+    hand, or by a correction up) is held only below the bound: down to it, the masks agree.
     """
     if proposed is None or floor is None or proposed >= assumed:
         return proposed
