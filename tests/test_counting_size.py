@@ -291,3 +291,6 @@ def test_the_size_settled_on_is_probed_at_half_and_kept_unless_the_probe_finds_w
     assert next_partition([1.0, 0.47], [146, 967], None, None, 0.5) == (None, 0, None)
     # corrections before the probe follow next_size
     assert next_partition([1.0], [20], 1.4, None, 0.5) == next_size([1.0], [20], 1.4) + (None,)
+    # a landing before the probe is held at the floor; the probe's own check is read unbounded
+    assert next_partition([1.0], [20], 0.73, None, 0.5, 1 / 1.2) == (pytest.approx(1 / 1.2), 0, None)
+    assert next_partition([2.0, 1.0], [20, 60], 0.8, 0, 0.5, 1.5) == (None, 0, 0)

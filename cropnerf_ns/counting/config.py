@@ -151,10 +151,11 @@ class CountingConfig:
     pieces that read larger than the size (1.4 to 1.5 of it; long crops in halves that read smaller), so the
     size stands; cut with half of twice the true size, crops are whole and it is taken. Twice the estimate on
     ``apple_71_severe`` (blender-dev, a dense tree under severe masks) leaves no crop isolated, and its extents
-    agree with it (43 of 158 without the probe, 140 with, the count at the estimate). Half, not 0.7: below a right size two guards then refuse the
-    probe, the pieces' extent and the count (at half the size it is 4 to 6.6 times the count, over the square
-    of the shrink; at 0.7 times, 1.3 to 2.1 times, within it; ``counting_size_curve.md``). One more partition
-    per count, at half the size: 7 s -> 12 s per count on three blender-dev and dev cases of 20 to 82 crops."""
+    agree with it (43 of 158 without the probe, 140 with, the count at the estimate). Half, not 0.7: below a
+    right size two guards then refuse the probe, the pieces' extent and the count (at half the size it is 4 to
+    6.6 times the count, over the square of the shrink; at 0.7 times, 1.3 to 2.1 times, within it;
+    ``counting_size_curve.md``). One more partition per count, at half the size: 7 s -> 12 s per count on
+    three blender-dev and dev cases of 20 to 82 crops."""
     size_passes: int = 4
     """Most partitions per count: from half the true size the pieces' median takes two re-runs (0.5, 0.74, 1.0)
     and the weighted check one more; from twice it one landing settles it; the last partition is kept if none

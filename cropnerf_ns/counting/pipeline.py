@@ -93,7 +93,6 @@ from cropnerf_ns.counting.partition import (
 from cropnerf_ns.counting.refine import attach_unowned, drop_sparse_instances, resolve_fragments
 from cropnerf_ns.counting.shape import split_elongated
 from cropnerf_ns.counting.size import (
-    bounded_landing,
     corrected_size,
     estimate_size,
     extent_diameter,
@@ -240,9 +239,7 @@ def count_instances(
         counts.append(len(np.unique(labels_now[labels_now >= 0])))
         extents, num_points = instance_extents(points, labels_now)
         proposed = corrected_size(diameter, extents, config, num_points)
-        if probed is None:
-            proposed = bounded_landing(diameter, proposed, floor)
-        diameter, keep, probed = next_partition(passes, counts, proposed, probed, config.size_probe)
+        diameter, keep, probed = next_partition(passes, counts, proposed, probed, config.size_probe, floor)
         if diameter is None:
             break
     point_label, num_super, num_sub = partitions[keep]

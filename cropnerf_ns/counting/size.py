@@ -245,11 +245,13 @@ def bounded_landing(assumed: float, proposed: float | None, floor: float | None)
 
 
 def next_partition(
-    passes: Sequence[float], counts: Sequence[int], proposed: float | None, probed: int | None, size_probe: float
+    passes: Sequence[float], counts: Sequence[int], proposed: float | None, probed: int | None, size_probe: float,
+    floor: float | None = None,
 ) -> tuple[float | None, int, int | None]:
     """:func:`next_size` with a probe below the size it stops on: the next diameter (None: stop), the index in
     ``passes`` of the partition to keep if no other follows, and the index of the size probed (None until a
-    probe is made; the probe is then the last partition, and the search stops after it).
+    probe is made; the probe is then the last partition, and the search stops after it). Before the probe, a
+    landing is held at ``floor`` (:func:`bounded_landing`); the probe's own check is read as it is.
 
     When the sizes stop on one and no size at or below ``size_probe`` times it was partitioned yet, it is
     probed there, once. Cut smaller than the crops, the probe's instances are pieces that read larger than it,
@@ -262,7 +264,7 @@ def next_partition(
     if probed is not None:
         probe = len(passes) - 1
         return None, probed if proposed is not None or _multiplied(passes, counts, probed, probe) else probe, probed
-    diameter, keep = next_size(passes, counts, proposed)
+    diameter, keep = next_size(passes, counts, bounded_landing(passes[-1], proposed, floor))
     if diameter is None and min(passes) > size_probe * passes[keep]:
         return size_probe * passes[keep], keep, keep
     return diameter, keep, None
