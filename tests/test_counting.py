@@ -7,7 +7,9 @@ import pytest
 
 from counting_scenes import render_mask, ring_cameras, sphere_points, wall_points
 from cropnerf_ns.counting import CountingConfig, CountingError, count_instances
-from cropnerf_ns.counting.evidence import Blocks, Clouds, Evidence, rasterise_view, subcluster_areas
+from cropnerf_ns.counting.evidence import (
+    Blocks, Clouds, Evidence, ViewCells, rasterise_view, region_diameters, subcluster_areas,
+)
 from cropnerf_ns.counting.merge import (
     greedy_additive_contraction,
     partition_objective,
@@ -87,10 +89,42 @@ def _evidence(crop, env, cams, masks, groups=None, cfg=CountingConfig()):
     rows = []
     for cam, mask in zip(cams, masks):
         view = rasterise_view(cam, mask, clouds, cfg)
-        rows.append(subcluster_areas(view, clouds.num_subclusters, cfg.boundary_px))
+        rows.append(subcluster_areas(ViewCells.of(view, region_diameters(view, cfg.boundary_px)[0]), groups, clouds.num_subclusters))
     projected = np.array([r[0] for r in rows])
     visible = np.array([r[1] for r in rows])
     return projected, visible, np.array([r[3] for r in rows])
+
+
+def test_one_raster_per_view_serves_every_partition():
+    """The evidence of a partition, read from a view's kept cells, is the definition's on the raster itself."""
+    centers, radii = [(0, 0, 0), (2 * RADIUS, 0, 0)], [RADIUS, RADIUS]
+    crop, env, cams, masks = _scene(centers, radii, n_views=6, walls=[((0, -0.25, 0), 0.2, 0.12)])
+    cfg = CountingConfig()
+    cs, es = point_spacing(crop), point_spacing(env)
+    blocks, order = Blocks.sort(env, 16 * cs)
+    clouds = Clouds(crop.astype(np.float32), np.zeros(len(crop), np.int64), 1, env[order].astype(np.float32), cs,
+                    es, local_spacing(crop, cs, cfg.footprint_cap), local_spacing(env[order], es, cfg.footprint_cap),
+                    blocks)
+    rng = np.random.default_rng(3)
+    partitions = [np.zeros(len(crop), np.int64), (crop[:, 0] > RADIUS).astype(np.int64), rng.integers(0, 7, len(crop))]
+    seen_views = 0
+    for cam, mask in zip(cams, masks):
+        view = rasterise_view(cam, mask, clouds, cfg)
+        cells = ViewCells.of(view, region_diameters(view, cfg.boundary_px)[0])
+        for sub in partitions:
+            n = int(sub.max()) + 1
+            projected, visible, label, label_area, _, _ = subcluster_areas(cells, sub, n)
+            owner = np.where(view.owner >= 0, sub[np.maximum(view.owner, 0)], -1)
+            for s in range(n):
+                assert projected[s] == len(np.unique(view.point_cell[sub[view.point] == s]))
+                seen = view.visible & (owner == s)
+                assert visible[s] == seen.sum()
+                under = np.bincount(view.labels[seen], minlength=1)
+                under[0] = 0
+                assert label_area[s] == under.max() and (label_area[s] == 0 or under[label[s]] == under.max())
+        assert visible.sum() == view.visible.sum()
+        seen_views += view.visible.any()
+    assert seen_views >= 3
 
 
 def _exact_visibility(cams, walls):
@@ -167,7 +201,7 @@ def test_signed_label_propagation_terminates_and_improves_the_objective():
     assert partition_objective(a, gaec) > partition_objective(a, np.arange(40))
     # a span limit keeps far-apart nodes in different communities
     pos = np.c_[np.arange(40.0), np.zeros((40, 2))]
-    limited = greedy_additive_contraction(a, pos, max_span=3.0)
+    limited = greedy_additive_contraction(a, np.abs(pos[:, None, 0] - pos[None, :, 0]), max_span=3.0)
     for c in np.unique(limited):
         x = pos[limited == c, 0]
         assert x.max() - x.min() <= 3.0
@@ -317,7 +351,8 @@ def test_adjacent_communities_join_unless_the_masks_disagree_beyond_the_floor():
     def joined(per_pair: float, floor: float) -> int:
         affinity = np.where(local[:, None] == local[None], 1.0, per_pair)
         np.fill_diagonal(affinity, 0.0)
-        out = resolve_fragments(local.copy(), np.arange(n), evidence, affinity, centroids, 1.0, 1.0,
+        dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
+        out = resolve_fragments(local.copy(), np.arange(n), evidence, affinity, dist, 1.0, 1.0,
                                 CountingConfig(min_disagreement=floor))
         return len(np.unique(out[out >= 0]))
 

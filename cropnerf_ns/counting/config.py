@@ -155,7 +155,8 @@ class CountingConfig:
     right size two guards then refuse the probe, the pieces' extent and the count (at half the size it is 4 to
     6.6 times the count, over the square of the shrink; at 0.7 times, 1.3 to 2.1 times, within it;
     ``counting_size_curve.md``). One more partition per count, at half the size: 7 s -> 12 s per count on
-    three blender-dev and dev cases of 20 to 82 crops."""
+    three blender-dev and dev cases of 20 to 82 crops while every partition rasterised the views again; since
+    stop 31 the views are rasterised once per count, and a partition costs its merge only."""
     size_passes: int = 4
     """Most partitions per count: from half the true size the pieces' median takes two re-runs (0.5, 0.74, 1.0)
     and the weighted check one more; from twice it one landing settles it; the last partition is kept if none

@@ -52,18 +52,24 @@ class Clouds:
 
 @dataclass(frozen=True)
 class ViewRaster:
-    """One view rasterised: per-cell nearest crop subcluster, its depth and visibility, and the mask."""
+    """One view rasterised: per cell the nearest crop point, its depth and visibility, and the mask.
+
+    Nothing in it depends on how the crop points are grouped: a count rasterises
+    each view once and keeps its :class:`ViewCells` for every partition.
+    """
 
     grid: Grid
     owner: np.ndarray
-    """(cells,) subcluster owning the nearest crop point, -1 where no crop point falls."""
+    """(cells,) index into ``clouds.crop`` of the nearest crop point in the cell, -1 where no crop point falls."""
     owner_depth: np.ndarray
     visible: np.ndarray
     """(cells,) bool: the owner is the nearest surface (within the depth tolerance)."""
     labels: np.ndarray
     """(cells,) mask label at the cell centre."""
-    projected: np.ndarray
-    """(num_subclusters,) occlusion-free area of each subcluster."""
+    point: np.ndarray
+    """(n,) indices into ``clouds.crop`` of the crop points inside the view."""
+    point_cell: np.ndarray
+    """(n,) the cell each of them falls in."""
     focal: float
     cell_size: float
     """World side of a cell at the view's median crop depth."""
@@ -77,14 +83,13 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
     and the depth tolerance (in spacings).
     Areas count the cells the points fall in; the footprints only fill the
     z-buffers (crop and environment), so that a sampled surface hides what lies
-    behind it without inflating any silhouette.
+    behind it without inflating any silhouette. ``clouds.subcluster`` is not read.
     """
     uv, depth = project(camera, clouds.crop)
     idx = np.flatnonzero(in_image(camera, uv, depth))
     if len(idx) == 0:
         return None
     uv, depth = uv[idx], depth[idx]
-    sub = clouds.subcluster[idx]
     spacing = clouds.crop_footprint[idx]
     focal = 0.5 * (camera.fx + camera.fy)
     median_depth = float(np.median(depth))
@@ -99,9 +104,7 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
     own_z = depth_buffer(grid, own, depth)
     nearest = depth == own_z[own]
     owner = np.full(grid.size, -1, dtype=np.int64)
-    owner[own[nearest]] = sub[nearest]
-    keys = np.unique(sub * grid.size + own)
-    projected = np.bincount(keys // grid.size, minlength=clouds.num_subclusters)
+    owner[own[nearest]] = idx[nearest]
 
     max_cells = config.max_footprint_cells
     front = surface_depth(grid, own, own_z, nearest, footprint * spacing * focal, focal, max_cells)
@@ -114,10 +117,48 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
         owner_depth=own_z,
         visible=visible,
         labels=grid.sample_mask(mask),
-        projected=projected,
+        point=idx,
+        point_cell=own,
         focal=focal,
         cell_size=grid.cell * median_depth / focal,
     )
+
+
+@dataclass(frozen=True)
+class ViewCells:
+    """What the evidence of any partition needs of one :class:`ViewRaster`, small enough to keep for every view.
+
+    The raster (its z-buffers, environment depth and mask sample) is the costly
+    part of a count and does not change between the partitions of the size
+    check; only the owners' subclusters do (:func:`subcluster_areas`).
+    """
+
+    point: np.ndarray
+    """(n,) int32 crop points inside the view (indices into ``clouds.crop``), in the order of their cells."""
+    point_cell: np.ndarray
+    """(n,) int32 the cell each falls in (ascending)."""
+    visible_point: np.ndarray
+    """(v,) int32 the crop point owning each visible cell."""
+    visible_label: np.ndarray
+    """(v,) int64 the mask label of each visible cell."""
+    region_diameter: np.ndarray
+    """(labels,) world equivalent diameter of the crop under each mask label (:func:`region_diameters`)."""
+    cell_size: float
+    """World side of a cell at the view's median crop depth."""
+
+    @classmethod
+    def of(cls, view: ViewRaster, region_diameter: np.ndarray) -> ViewCells:
+        """Keep what :func:`subcluster_areas` reads of ``view`` and its :func:`region_diameters` (the first array)."""
+        cells = np.flatnonzero(view.visible)
+        order = np.argsort(view.point_cell, kind="stable")
+        return cls(
+            point=view.point[order].astype(np.int32),
+            point_cell=view.point_cell[order].astype(np.int32),
+            visible_point=view.owner[cells].astype(np.int32),
+            visible_label=view.labels[cells].astype(np.int64),
+            region_diameter=region_diameter,
+            cell_size=view.cell_size,
+        )
 
 
 @dataclass(frozen=True)
@@ -273,14 +314,15 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     return out
 
 
-def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_px: float) -> tuple[np.ndarray, ...]:
-    """One view's row of :class:`Evidence`: ``(projected, visible, label, label_area, region_area, region_diameter)``.
-
-    ``boundary_px``: the mask boundary error tolerated when sizing regions (:func:`region_diameters`).
-    """
-    cells = np.flatnonzero(view.visible)
-    owner = view.owner[cells]
-    labels = view.labels[cells].astype(np.int64)
+def subcluster_areas(view: ViewCells, subcluster: np.ndarray, num_subclusters: int) -> tuple[np.ndarray, ...]:
+    """One view's row of :class:`Evidence` for the partition ``subcluster`` (subcluster of each crop point):
+    ``(projected, visible, label, label_area, region_area, region_diameter)``."""
+    # distinct (cell, subcluster) pairs; the points are in cell order, so the keys are nearly sorted already
+    keys = np.sort(view.point_cell.astype(np.int64) * num_subclusters + subcluster[view.point], kind="stable")
+    distinct = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
+    projected = np.bincount(distinct % num_subclusters, minlength=num_subclusters)
+    owner = subcluster[view.visible_point].astype(np.int64)
+    labels = view.visible_label
     visible = np.bincount(owner, minlength=num_subclusters)
     label = np.zeros(num_subclusters, dtype=np.int64)
     label_area = np.zeros(num_subclusters, dtype=np.int64)
@@ -296,10 +338,9 @@ def subcluster_areas(view: ViewRaster, num_subclusters: int, boundary_px: float)
         last = np.flatnonzero(np.r_[subs[1:] != subs[:-1], True])
         label[subs[last]] = labs[last]
         label_area[subs[last]] = counts[last]
-        diameters, _ = region_diameters(view, boundary_px)
-        region[subs[last]] = np.nan_to_num(diameters[labs[last]])
+        region[subs[last]] = np.nan_to_num(view.region_diameter[labs[last]])
         region_area[subs[last]] = np.bincount(labels[fg], minlength=span)[labs[last]]
-    return view.projected, visible, label, label_area, region_area, region
+    return projected, visible, label, label_area, region_area, region
 
 
 def _cell_coverage(view: ViewRaster) -> np.ndarray:
@@ -344,10 +385,11 @@ def region_diameters(view: ViewRaster, boundary_px: float) -> tuple[np.ndarray, 
 
 
 def mask_regions(
-    view: ViewRaster, boundary_px: float, min_coverage: float = 0.3
+    view: ViewRaster, regions: tuple[np.ndarray, np.ndarray], min_coverage: float = 0.3
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World equivalent diameter of the crop each mask label of the view holds, and whether it is a clean measure.
 
+    ``regions`` is the view's :func:`region_diameters` (diameters and depths).
     Returns ``(diameter, usable, blocked)``, indexed by label (diameter NaN where
     no crop is seen under a label). A label's area is not its mask area but the visible crop
     cells it explains: those under it, plus the unlabelled visible crop cells
@@ -370,7 +412,7 @@ def mask_regions(
     lab2d = labels.reshape(view.grid.height, view.grid.width)
     area = np.bincount(labels, minlength=span)
     covered = np.bincount(labels, weights=view.visible, minlength=span)
-    diameter, depth = region_diameters(view, boundary_px)
+    diameter, depth = regions
     usable = (area > 0) & (covered >= min_coverage * np.maximum(area, 1)) & np.isfinite(diameter)
     usable[0] = False
     usable[np.unique(np.r_[lab2d[0], lab2d[-1], lab2d[:, 0], lab2d[:, -1]])] = False

@@ -78,50 +78,52 @@ def signed_label_propagation(affinity: np.ndarray, seed: int = 0, max_sweeps: in
 
 
 def greedy_additive_contraction(
-    affinity: np.ndarray, positions: np.ndarray | None = None, max_span: float = np.inf
+    affinity: np.ndarray, distances: np.ndarray | None = None, max_span: float = np.inf
 ) -> np.ndarray:
     """Greedy additive edge contraction (Keuper et al. 2015) for correlation clustering.
 
     Repeatedly contracts the edge of largest positive weight, summing the
     weights of parallel edges, until no positive edge remains. Ties go to the
-    pair with the smaller node indices. With ``positions`` (n, 3), a contraction
-    that would put two nodes farther apart than ``max_span`` is refused.
+    pair with the smaller node indices. With ``distances`` (n, n) between the
+    nodes, a contraction that would put two nodes farther apart than ``max_span`` is refused.
     """
     n = len(affinity)
-    adjacency: list[dict[int, float]] = [dict() for _ in range(n)]
-    rows, cols = np.nonzero(np.triu(affinity, 1))
-    heap: list[tuple[float, int, int]] = []
-    for i, j in zip(rows.tolist(), cols.tolist()):
-        w = float(affinity[i, j])
-        adjacency[i][j] = w
-        adjacency[j][i] = w
-        if w > 0:
-            heap.append((-w, i, j))
+    # span[a, b]: the largest distance between a member of a and one of b (kept for the current nodes)
+    span = None if distances is None else np.array(distances, dtype=np.float64)
+    upper = np.triu(affinity, 1)
+    weight = upper + upper.T  # each pair's weight as the upper triangle holds it
+    edge = weight != 0  # pairs with an edge (a contraction keeps an edge whose weights sum to 0)
+    degree = edge.sum(axis=1)
+    rows, cols = np.nonzero(upper > 0)
+    heap = list(zip((-upper[rows, cols]).tolist(), rows.tolist(), cols.tolist()))
     heapq.heapify(heap)
     members = [[i] for i in range(n)]
-    dist = None if positions is None else np.linalg.norm(positions[:, None] - positions[None], axis=2)
-    parent = np.arange(n)
+    parent = list(range(n))
     while heap:
         neg, i, j = heapq.heappop(heap)
-        if parent[i] != i or parent[j] != j or adjacency[i].get(j) != -neg:
+        if parent[i] != i or parent[j] != j or not edge[i, j] or weight[i, j] != -neg:
             continue
-        if dist is not None and dist[np.ix_(members[i], members[j])].max() > max_span:
+        if span is not None and span[i, j] > max_span:
             continue
-        if len(adjacency[i]) < len(adjacency[j]):
+        if degree[i] < degree[j]:
             i, j = j, i
         parent[j] = i
         members[i] += members[j]
-        del adjacency[i][j]
-        for k, w in adjacency[j].items():
-            if k == i:
-                continue
-            del adjacency[k][j]
-            merged = adjacency[i].get(k, 0.0) + w
-            adjacency[i][k] = merged
-            adjacency[k][i] = merged
-            if merged > 0:
-                heapq.heappush(heap, (-merged, min(i, k), max(i, k)))
-        adjacency[j] = {}
+        if span is not None:
+            np.maximum(span[i], span[j], out=span[i])
+            span[:, i] = span[i]
+        others = np.flatnonzero(edge[j])
+        others = others[others != i]
+        degree[others[edge[i, others]]] -= 1  # they lose j and had i already
+        weight[i, others] += weight[j, others]
+        edge[i, others] = True
+        edge[i, j] = False
+        weight[:, i] = weight[i]
+        edge[:, i] = edge[i]
+        edge[j] = edge[:, j] = False
+        degree[i], degree[j] = edge[i].sum(), 0
+        for k in others[weight[i, others] > 0].tolist():
+            heapq.heappush(heap, (-float(weight[i, k]), min(i, k), max(i, k)))
     roots = np.empty(n, dtype=np.int64)
     for root, group in enumerate(members):
         if parent[root] == root:

@@ -2,7 +2,8 @@
 
 Pipeline (``method.md`` sections 3 to 5): DBSCAN superclusters of the crop
 cloud (outliers dropped); subclusters of each supercluster; per masked view a
-raster z-buffer of the environment and crop clouds giving each subcluster's
+raster z-buffer of the environment and crop clouds (made once per count: its
+cells' nearest crop points serve every partition) giving each subcluster's
 occlusion-free and occlusion-aware areas and its mask label; signed affinity
 between the subclusters of a supercluster; a partition of that signed graph;
 the count is the number of communities over all superclusters.
@@ -76,7 +77,15 @@ from typing import Callable, Sequence, Union
 import numpy as np
 
 from cropnerf_ns.counting.config import CountingConfig
-from cropnerf_ns.counting.evidence import Blocks, Clouds, Evidence, rasterise_view, subcluster_areas
+from cropnerf_ns.counting.evidence import (
+    Blocks,
+    Clouds,
+    Evidence,
+    ViewCells,
+    rasterise_view,
+    region_diameters,
+    subcluster_areas,
+)
 from cropnerf_ns.counting.merge import (
     greedy_additive_contraction,
     positive_components,
@@ -98,7 +107,9 @@ from cropnerf_ns.counting.size import (
     extent_diameter,
     instance_extents,
     length_factor,
+    measured_views,
     next_partition,
+    size_regions,
 )
 from cropnerf_ns.data.cameras import Camera
 
@@ -218,12 +229,10 @@ def count_instances(
     clouds = Clouds(
         points, groups, num_super, env_local, crop_spacing, env_spacing, crop_footprint, env_footprint, blocks
     )
+    views, measured = _rasterise_views(cameras, masks, clouds, config, semantic_only, report)
     diameter, elongation, floor = None, 1.0, None
     if config.variant == "cropnerf+":
-        estimate = estimate_size(
-            cameras, clouds, config, lambda work, order, stage: _map_views(work, masks, cameras, order, stage, report),
-            semantic_only,
-        )
+        estimate = estimate_size(measured, clouds, config, semantic_only)
         diameter, elongation = config.instance_diameter or estimate.diameter, estimate.elongation
         floor = estimate.diameter / (1.0 + config.size_tolerance)
     passes: list[float] = []
@@ -231,7 +240,7 @@ def count_instances(
     partitions: list[tuple[np.ndarray, int, int]] = []
     keep, probed = 0, None
     for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
-        partitions.append(_partition(cameras, masks, clouds, eps, diameter, elongation, config, report))
+        partitions.append(_partition(views, clouds, eps, diameter, elongation, config, report))
         if diameter is None:
             break
         passes.append(diameter)
@@ -266,8 +275,8 @@ def count_instances(
 
 
 def _partition(
-    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, eps: float, diameter: float | None,
-    elongation: float, config: CountingConfig, report: Progress,
+    views: Sequence[ViewCells | None], clouds: Clouds, eps: float, diameter: float | None, elongation: float,
+    config: CountingConfig, report: Progress,
 ) -> tuple[np.ndarray, int, int]:
     """Instance per point of ``clouds.crop`` (-1 = dropped), superclusters and subclusters, for one diameter
     (span limits in :func:`cropnerf_ns.counting.size.length_factor` of it and the crop's ``elongation``).
@@ -289,8 +298,7 @@ def _partition(
     num_sub = int(sub.max()) + 1
     sub_group = np.zeros(num_sub, dtype=np.int64)
     sub_group[sub] = groups
-    clouds = replace(clouds, subcluster=sub, num_subclusters=num_sub)
-    evidence = _gather_evidence(cameras, masks, clouds, config, report)
+    evidence = _gather_evidence(views, sub, num_sub, report)
     if not evidence.projected.any():
         raise CountingError(
             "the crop cloud projects into none of the masked views; are the clouds in the frame of"
@@ -302,13 +310,13 @@ def _partition(
     next_id = 0
     for g in range(num_super):
         members = np.flatnonzero(sub_group == g)
-        local, affinity = _merge(evidence, members, centroids[members], diameter, length, config)
+        own = centroids[members]
+        dist = np.linalg.norm(own[:, None] - own[None], axis=2) if config.variant == "cropnerf+" else None
+        local, affinity = _merge(evidence, members, dist, diameter, length, config)
         if config.variant == "cropnerf+":
-            local = resolve_fragments(local, members, evidence, affinity, centroids[members], diameter, length,
-                                      config)
-            local = split_elongated(local, centroids[members], config.split_span * length, config)
-            local = attach_unowned(local, members, evidence, affinity, centroids[members], diameter, length,
-                                   config)
+            local = resolve_fragments(local, members, evidence, affinity, dist, diameter, length, config)
+            local = split_elongated(local, own, config.split_span * length, config)
+            local = attach_unowned(local, members, evidence, affinity, dist, diameter, length, config)
         next_id = _place(community, members, local, next_id)
     if config.variant != "cropnerf+":
         return community[sub], num_super, num_sub
@@ -377,17 +385,19 @@ def _map_views(
     stage: str,
     report: Progress,
 ) -> list:
-    """``[work(j, mask_j) for j in order]``, two views at a time (numpy releases the GIL in the heavy steps).
+    """``[work(j, mask_j) for j in order]``, :data:`VIEW_WORKERS` views at a time.
 
     Each task loads its own mask, so at most one mask per worker is in memory.
     """
+    return _threaded(lambda j: work(j, _load_mask(masks[j], cameras[j], j)), order, stage, report)
 
-    def task(j: int):
-        return work(j, _load_mask(masks[j], cameras[j], j))
 
+def _threaded(work: Callable[[int], object], order: Sequence[int], stage: str, report: Progress) -> list:
+    """``[work(j) for j in order]`` on :data:`VIEW_WORKERS` threads (numpy releases the GIL in the heavy steps),
+    reporting progress as ``stage``."""
     results = []
     with ThreadPoolExecutor(max_workers=VIEW_WORKERS) as pool:
-        for done, result in enumerate(pool.map(task, order)):
+        for done, result in enumerate(pool.map(work, order)):
             results.append(result)
             report(stage, done + 1, len(order))
     return results
@@ -417,19 +427,34 @@ def _subclusters(
     return sub
 
 
-def _gather_evidence(
-    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig, report: Progress
-) -> Evidence:
+def _rasterise_views(
+    cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig,
+    semantic_only: bool, report: Progress,
+) -> tuple[list[ViewCells | None], list[list[np.ndarray]]]:
+    """Every view rasterised once (None: no crop in it), and cropnerf+'s size samples of the
+    :func:`cropnerf_ns.counting.size.measured_views` (:func:`cropnerf_ns.counting.size.size_regions`)."""
+    measure = set(measured_views(len(cameras), config).tolist()) if config.variant == "cropnerf+" else set()
 
-    def observe(j: int, mask: np.ndarray) -> tuple[tuple[np.ndarray, ...], float]:
+    def rasterise(j: int, mask: np.ndarray) -> tuple[ViewCells | None, list[np.ndarray] | None]:
         view = rasterise_view(cameras[j], mask, clouds, config)
-        if view is None:
-            return tuple(np.zeros(clouds.num_subclusters) for _ in range(6)), 0.0
-        return subcluster_areas(view, clouds.num_subclusters, config.boundary_px), view.cell_size
+        regions = None if view is None else region_diameters(view, config.boundary_px)
+        samples = size_regions(view, regions, config, semantic_only) if j in measure else None
+        return (None if view is None else ViewCells.of(view, regions[0])), samples
 
-    observed = _map_views(observe, masks, cameras, list(range(len(cameras))), "views", report)
-    rows = [o[0] for o in observed]
-    cells = [o[1] for o in observed]
+    rasters = _map_views(rasterise, masks, cameras, list(range(len(cameras))), "views", report)
+    return [r[0] for r in rasters], [r[1] for r in rasters if r[1] is not None]
+
+
+def _gather_evidence(
+    views: Sequence[ViewCells | None], subcluster: np.ndarray, num_subclusters: int, report: Progress
+) -> Evidence:
+    """The :class:`Evidence` of the partition ``subcluster`` (subcluster of each crop point) over ``views``."""
+    empty = tuple(np.zeros(num_subclusters) for _ in range(6))
+    rows = _threaded(
+        lambda j: empty if views[j] is None else subcluster_areas(views[j], subcluster, num_subclusters),
+        range(len(views)), "evidence", report,
+    )
+    cells = [0.0 if view is None else view.cell_size for view in views]
     columns = [np.stack([row[k] for row in rows]).astype(np.int32) for k in range(5)]
     return Evidence(
         *columns, region_diameter=np.stack([row[5] for row in rows]).astype(np.float32), cell_size=np.array(cells)
@@ -444,11 +469,12 @@ def _subcluster_centroids(points: np.ndarray, sub: np.ndarray, num_sub: int) -> 
 
 
 def _merge(
-    evidence: Evidence, members: np.ndarray, centroids: np.ndarray, diameter: float | None, length: float | None,
-    config: CountingConfig,
+    evidence: Evidence, members: np.ndarray, dist: np.ndarray | None, diameter: float | None,
+    length: float | None, config: CountingConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Community per subcluster of one supercluster (``members``: global subcluster indices), and the affinity
-    (cropnerf+: ``diameter`` and ``length`` of a crop, :func:`cropnerf_ns.counting.size.length_factor`)."""
+    (cropnerf+: ``dist`` between the subclusters' centroids, ``diameter`` and ``length`` of a crop,
+    :func:`cropnerf_ns.counting.size.length_factor`)."""
     if len(members) == 1:
         return np.zeros(1, dtype=np.int64), np.zeros((1, 1))
     label = evidence.label[:, members]
@@ -471,7 +497,7 @@ def _merge(
     if config.variant == "full":
         return signed_label_propagation(affinity, seed=config.seed), affinity
     if config.variant == "cropnerf+":
-        return greedy_additive_contraction(affinity, centroids, config.max_span * length), affinity
+        return greedy_additive_contraction(affinity, dist, config.max_span * length), affinity
     return positive_components(affinity), affinity
 
 

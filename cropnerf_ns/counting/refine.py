@@ -2,7 +2,8 @@
 after the whole partition, drop the slivers.
 
 Works on one supercluster's communities (``local``, -1 = dropped) with its
-subclusters' evidence and signed affinity; lengths are in the clouds' units,
+subclusters' evidence, signed affinity and the distances between their centroids (``dist``, (n, n));
+lengths are in the clouds' units,
 with ``diameter`` the estimated instance diameter and ``length`` the crop's length, the unit of the span
 limits (:func:`cropnerf_ns.counting.size.length_factor`: ``diameter`` for round crops).
 """
@@ -16,7 +17,7 @@ from cropnerf_ns.counting.evidence import Evidence
 
 
 def resolve_fragments(
-    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
+    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, dist: np.ndarray,
     diameter: float, length: float, config: CountingConfig,
 ) -> np.ndarray:
     """cropnerf+ step 4: drop communities the masks do not show as crops, join fragments (-1 = dropped).
@@ -38,17 +39,24 @@ def resolve_fragments(
     alive = ~seen | (labelled >= config.min_support * visible)
     comm_affinity = onehot.T @ affinity @ onehot
     sizes = onehot.sum(axis=0)
-    dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
     near = _group_reduce(dist, local, np.minimum)
     far = _group_reduce(dist, local, np.maximum)
+    reach, fit, floor = config.adjacency * side, config.max_span * length, -config.min_disagreement
+
+    def joinable(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(len(x), len(y)): whether communities ``x[i]`` and ``y[j]`` may join, their own pair aside."""
+        ok = alive[x][:, None] & alive[y][None]
+        ok &= (near[np.ix_(x, y)] <= reach) & (far[np.ix_(x, y)] <= fit)
+        return ok & (comm_affinity[np.ix_(x, y)] >= floor * np.multiply.outer(sizes[x], sizes[y]))
+
+    # score[a, b]: the affinity of a pair that may join, -inf otherwise; a join changes only the rows and
+    # columns of the two communities
+    every = np.arange(n_comm)
+    score = np.where(joinable(every, every) & ~np.eye(n_comm, dtype=bool), comm_affinity, -np.inf)
     while True:
-        ok = alive[:, None] & alive[None] & ~np.eye(n_comm, dtype=bool)
-        ok &= (near <= config.adjacency * side) & (far <= config.max_span * length)
-        ok &= comm_affinity >= -config.min_disagreement * np.outer(sizes, sizes)
-        if not ok.any():
-            break
-        score = np.where(ok, comm_affinity, -np.inf)
         a, b = np.unravel_index(np.argmax(score), score.shape)
+        if score[a, b] == -np.inf:
+            break
         a, b = min(a, b), max(a, b)
         local[local == b] = a
         comm_affinity[a] += comm_affinity[b]
@@ -58,9 +66,13 @@ def resolve_fragments(
         far[a] = far[:, a] = np.maximum(far[a], far[b])
         seen[a] |= seen[b]
         alive[b] = False
+        score[b] = score[:, b] = -np.inf
+        score[a] = np.where(joinable(every[a : a + 1], every)[0], comm_affinity[a], -np.inf)
+        score[:, a] = np.where(joinable(every, every[a : a + 1])[:, 0], comm_affinity[:, a], -np.inf)
+        score[a, a] = -np.inf
     drop = ~alive | ~seen
     local = compact_communities(np.where(drop[local], -1, local))
-    return attach_unowned(local, members, evidence, affinity, centroids, diameter, length, config)
+    return attach_unowned(local, members, evidence, affinity, dist, diameter, length, config)
 
 
 def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.ndarray:
@@ -72,7 +84,7 @@ def _group_reduce(matrix: np.ndarray, group: np.ndarray, ufunc: np.ufunc) -> np.
 
 
 def attach_unowned(
-    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, centroids: np.ndarray,
+    local: np.ndarray, members: np.ndarray, evidence: Evidence, affinity: np.ndarray, dist: np.ndarray,
     diameter: float, length: float, config: CountingConfig,
 ) -> np.ndarray:
     """Join each community that never owns a mask region to its most affine adjacent community.
@@ -89,7 +101,6 @@ def attach_unowned(
         return local
     side = config.subcluster_size * diameter
     ownership = _ownership(local, members, evidence, diameter, config.min_seen_area)
-    dist = np.linalg.norm(centroids[:, None] - centroids[None], axis=2)
     sizes = np.bincount(local[local >= 0])
     for c in np.argsort(sizes, kind="stable"):
         inside = local == c

@@ -1,7 +1,7 @@
 """cropnerf+: the instance diameter, estimated from the mask regions and the crop they hold.
 
-Each masked view (up to ``size_views``, evenly spread) is rasterised with the
-superclusters; every mask region that the crop cloud explains, that is not cut
+In each of up to ``size_views`` masked views, evenly spread (rasterised once
+for the whole count), every mask region that the crop cloud explains, that is not cut
 by the image border and not hidden by a leaf or a nearer crop is one sample
 (:func:`cropnerf_ns.counting.evidence.mask_regions`: its area is the visible
 crop it holds, so a dilated or eroded mask boundary does not bias it). With too
@@ -32,16 +32,12 @@ up when the probe's crops come out whole instead of in pieces
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from cropnerf_ns.counting.config import CountingConfig
-from cropnerf_ns.counting.evidence import Clouds, mask_regions, rasterise_view, region_elongation
-from cropnerf_ns.data.cameras import Camera
-
-MapViews = Callable[[Callable[[int, np.ndarray], object], Sequence[int], str], list]
-"""``map_views(work, order, stage)``: ``[work(j, mask_j) for j in order]``, reporting progress as ``stage``."""
+from cropnerf_ns.counting.evidence import Clouds, ViewRaster, mask_regions, region_elongation
 
 
 class SizeEstimate(NamedTuple):
@@ -53,36 +49,54 @@ class SizeEstimate(NamedTuple):
     """Elongation of the crop's silhouettes (:func:`cropnerf_ns.counting.evidence.region_elongation`; 1: round)."""
 
 
-def estimate_size(
-    cameras: Sequence[Camera], clouds: Clouds, config: CountingConfig, map_views: MapViews,
-    semantic_only: bool = False,
-) -> SizeEstimate:
-    """The instance diameter and elongation from the mask regions of evenly spread views.
+def measured_views(num_views: int, config: CountingConfig) -> np.ndarray:
+    """The views the size is measured in: up to ``size_views`` of ``num_views``, evenly spread (sorted indices)."""
+    return np.unique(np.linspace(0, num_views - 1, min(config.size_views, num_views)).round().astype(int))
 
-    ``clouds.subcluster`` may hold any grouping (the superclusters): only the
-    crop's depth and visibility per cell are used. ``semantic_only`` masks
-    label connected crop pixels, not instances (:func:`robust_diameter`).
+
+def _blocked_limits(config: CountingConfig) -> np.ndarray:
+    """The rim limits (share of a region's surroundings that may hide it), strictest first."""
+    return np.r_[np.arange(config.size_max_blocked, 1.0, config.size_blocked_step), 1.0]
+
+
+def size_regions(
+    view: ViewRaster | None, regions: tuple[np.ndarray, np.ndarray] | None, config: CountingConfig,
+    semantic_only: bool = False,
+) -> list[np.ndarray]:
+    """One view's size samples: per rim limit of ``_blocked_limits``, the ``(diameter, elongation)`` (k, 2) of
+    its usable mask regions hidden at most that much (world units; none for a view without crop).
+
+    ``regions`` is the view's :func:`cropnerf_ns.counting.evidence.region_diameters`.
+    """
+    limits = _blocked_limits(config)
+    if view is None or regions is None:
+        return [np.zeros((0, 2)) for _ in limits]
+    diameters, usable, blocked = mask_regions(view, regions, config.size_min_coverage)
+    usable &= np.isfinite(diameters) & (diameters > 0)
+    elongations = np.ones_like(diameters) if semantic_only else region_elongation(view)
+    table = np.c_[diameters, elongations]
+    return [table[usable & (blocked <= limit)] for limit in limits]
+
+
+def estimate_size(
+    measured: Sequence[list[np.ndarray]], clouds: Clouds, config: CountingConfig, semantic_only: bool = False
+) -> SizeEstimate:
+    """The instance diameter and elongation from the :func:`size_regions` of the :func:`measured_views`.
+
+    ``clouds`` (its superclusters in ``clouds.subcluster``) gives the size
+    only where no region is usable (:func:`fallback_diameter`).
+    ``semantic_only`` masks label connected crop pixels, not instances
+    (:func:`robust_diameter`).
     The elongation is the ``elongation_quantile`` of the same regions', 1 (round)
     for semantic-only masks: their regions join touching crops and read long, and
     there the span limit is the only guard between touching crops (blender-dev's
     pear tree, clean masks as connected components: 84 of 82 with the span in d,
     59 with the elongation they read, 1.19).
     """
-    order = np.unique(np.linspace(0, len(cameras) - 1, min(config.size_views, len(cameras))).round().astype(int))
-    limits = np.r_[np.arange(config.size_max_blocked, 1.0, config.size_blocked_step), 1.0]
-
-    def measure(j: int, mask: np.ndarray) -> list[np.ndarray]:
-        view = rasterise_view(cameras[j], mask, clouds, config)
-        if view is None:
-            return [np.zeros((0, 2)) for _ in limits]
-        diameters, usable, blocked = mask_regions(view, config.boundary_px, config.size_min_coverage)
-        usable &= np.isfinite(diameters) & (diameters > 0)
-        elongations = np.ones_like(diameters) if semantic_only else region_elongation(view)
-        regions = np.c_[diameters, elongations]
-        return [regions[usable & (blocked <= limit)] for limit in limits]
-
-    measured = map_views(measure, order.tolist(), "instance size")
-    pools = [np.concatenate([m[k] for m in measured]) if measured else np.zeros((0, 2)) for k in range(len(limits))]
+    pools = [
+        np.concatenate([m[k] for m in measured]) if measured else np.zeros((0, 2))
+        for k in range(len(_blocked_limits(config)))
+    ]
     # the least hidden regions first: relax the rim limit only until there are enough of them
     regions = next((pool for pool in pools if len(pool) >= config.size_min_samples), pools[-1])
     if len(regions) == 0:
