@@ -251,6 +251,22 @@ def test_console_script_exit_code_and_final_line(scene, tmp_path):
     assert "none.ply" in bad.stdout
 
 
+def test_points_mode_loads_neither_torch_nor_nerfstudio(scene, tmp_path):
+    """A count from clouds needs no model: importing torch and nerfstudio was 3.3 of the command's 6 s of start-up."""
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from cropnerf_ns.cli.cropcount import CropCountArgs, main\n"
+        f"rc = main(CropCountArgs(data=Path({str(scene)!r}), crop_cloud=Path({str(scene / 'crop.ply')!r}),"
+        f" env_cloud=Path({str(scene / 'env.ply')!r}), output_dir=Path({str(tmp_path)!r})))\n"
+        "print(rc, sorted(m for m in ('torch', 'nerfstudio') if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "0 []"
+    assert (tmp_path / "count.json").is_file()
+
+
 def test_semantic_only_masks_are_counted_as_such_and_recorded(scene, tmp_path):
     semantic = tmp_path / "semantic"
     shutil.copytree(scene, semantic)

@@ -35,7 +35,7 @@ import sys
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 import open3d as o3d
@@ -47,10 +47,13 @@ from cropnerf_ns.cli._output import atomic_path, write_json_atomic, write_text_a
 from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, check_points, count_instances
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
-from cropnerf_ns.export.clouds import CloudExporter, Clouds, ExportConfig
+from cropnerf_ns.export.config import ExportConfig
 from cropnerf_ns.export.loading import ExportError, TrainedModel, inspect_run, load_trained
 from cropnerf_ns.export.ply import ply_is_complete, ply_layout, write_points_ply
 from cropnerf_ns.export.scene_check import frame_problem
+
+if TYPE_CHECKING:
+    from cropnerf_ns.export.clouds import Clouds  # torch and nerfstudio: only --load-config loads them
 
 CONSOLE = Console(stderr=False)
 COUNT_FILE = "count.json"
@@ -354,7 +357,7 @@ def _count_trained(args: CropCountArgs) -> int:
         )
         with warnings.catch_warnings():  # nerfstudio's camera indexing warns once per ray batch under torch 2.x
             warnings.simplefilter("ignore", UserWarning)
-            clouds = CloudExporter(args.export).export(trained, progress_reporter(progress))
+            clouds = args.export.setup().export(trained, progress_reporter(progress))
         CONSOLE.print(
             f"Exported {len(clouds.env_points)} environment and {len(clouds.crop_points)} crop points"
             f" (plant box from the {clouds.box_source}, {clouds.rays_rendered} rays)", highlight=False,

@@ -4,7 +4,8 @@ The layer between the model and the counting module: :func:`inspect_run` and
 :func:`load_trained` read a ``config.yml`` from any working directory,
 :class:`CloudExporter` (configured by :class:`ExportConfig`) renders the
 clouds, aimed at the plant, in the scene's transforms.json frame. The
-numpy-only parts (:mod:`.frame`, :mod:`.ply`, :mod:`.scene_check`, :mod:`.mask_vote`) import no
+numpy-only parts (:mod:`.config`, :mod:`.frame`, :mod:`.ply`, :mod:`.scene_check`, :mod:`.mask_vote`,
+:mod:`.loading` until it loads a run) import no
 torch or nerfstudio; the names that need them are imported on first use.
 """
 
@@ -13,7 +14,7 @@ from __future__ import annotations
 import importlib
 
 _LAZY = {
-    "CloudExporter": "clouds", "Clouds": "clouds", "ExportConfig": "clouds",
+    "CloudExporter": "clouds", "Clouds": "clouds", "ExportConfig": "config",
     "ExportError": "loading", "RunInfo": "loading", "TrainedModel": "loading", "inspect_run": "loading",
     "load_trained": "loading",
     "FrameError": "frame", "SceneFrame": "frame", "fit_scene_frame": "frame",
