@@ -78,18 +78,24 @@ def test_two_touching_spheres_with_sometimes_merged_masks_count_two():
             assert np.bincount(res.labels[truth == t] + 1).max() >= 0.8 * np.sum(truth == t)
 
 
-def _evidence(crop, env, cams, masks, groups=None, cfg=CountingConfig()):
-    groups = np.zeros(len(crop), dtype=np.int64) if groups is None else groups
+def _clouds(crop, env, groups, cfg):
+    """:class:`Clouds` of ``crop`` grouped by ``groups`` beside ``env``, as ``count_instances`` builds them."""
     cs, es = point_spacing(crop), point_spacing(env)
     blocks, order = Blocks.sort(env, 16 * cs)
     env = env[order].astype(np.float32)
     cap = cfg.footprint_cap
-    clouds = Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
-                    cs, es, local_spacing(crop, cs, cap), local_spacing(env, es, cap), blocks)
+    return Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
+                  cs, es, local_spacing(crop, cs, cap), local_spacing(env, es, cap), blocks)
+
+
+def _evidence(crop, env, cams, masks, groups=None, cfg=CountingConfig()):
+    groups = np.zeros(len(crop), dtype=np.int64) if groups is None else groups
+    clouds = _clouds(crop, env, groups, cfg)
     rows = []
     for cam, mask in zip(cams, masks):
         view = rasterise_view(cam, mask, clouds, cfg)
-        rows.append(subcluster_areas(ViewCells.of(view, region_diameters(view, cfg.boundary_px)[0]), groups, clouds.num_subclusters))
+        cells = ViewCells.of(view, region_diameters(view, cfg.boundary_px)[0])
+        rows.append(subcluster_areas(cells, groups, clouds.num_subclusters))
     projected = np.array([r[0] for r in rows])
     visible = np.array([r[1] for r in rows])
     return projected, visible, np.array([r[3] for r in rows])
@@ -100,11 +106,7 @@ def test_one_raster_per_view_serves_every_partition():
     centers, radii = [(0, 0, 0), (2 * RADIUS, 0, 0)], [RADIUS, RADIUS]
     crop, env, cams, masks = _scene(centers, radii, n_views=6, walls=[((0, -0.25, 0), 0.2, 0.12)])
     cfg = CountingConfig()
-    cs, es = point_spacing(crop), point_spacing(env)
-    blocks, order = Blocks.sort(env, 16 * cs)
-    clouds = Clouds(crop.astype(np.float32), np.zeros(len(crop), np.int64), 1, env[order].astype(np.float32), cs,
-                    es, local_spacing(crop, cs, cfg.footprint_cap), local_spacing(env[order], es, cfg.footprint_cap),
-                    blocks)
+    clouds = _clouds(crop, env, np.zeros(len(crop), np.int64), cfg)
     rng = np.random.default_rng(3)
     partitions = [np.zeros(len(crop), np.int64), (crop[:, 0] > RADIUS).astype(np.int64), rng.integers(0, 7, len(crop))]
     seen_views = 0

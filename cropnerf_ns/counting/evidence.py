@@ -319,7 +319,7 @@ def subcluster_areas(view: ViewCells, subcluster: np.ndarray, num_subclusters: i
     ``(projected, visible, label, label_area, region_area, region_diameter)``."""
     # distinct (cell, subcluster) pairs; the points are in cell order, so the keys are nearly sorted already
     keys = np.sort(view.point_cell.astype(np.int64) * num_subclusters + subcluster[view.point], kind="stable")
-    distinct = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
+    distinct = keys[np.r_[True, keys[1:] != keys[:-1]]]  # a view holds at least one point (rasterise_view)
     projected = np.bincount(distinct % num_subclusters, minlength=num_subclusters)
     owner = subcluster[view.visible_point].astype(np.int64)
     labels = view.visible_label

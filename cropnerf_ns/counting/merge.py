@@ -93,7 +93,6 @@ def greedy_additive_contraction(
     upper = np.triu(affinity, 1)
     weight = upper + upper.T  # each pair's weight as the upper triangle holds it
     edge = weight != 0  # pairs with an edge (a contraction keeps an edge whose weights sum to 0)
-    degree = edge.sum(axis=1)
     rows, cols = np.nonzero(upper > 0)
     heap = list(zip((-upper[rows, cols]).tolist(), rows.tolist(), cols.tolist()))
     heapq.heapify(heap)
@@ -101,11 +100,11 @@ def greedy_additive_contraction(
     parent = list(range(n))
     while heap:
         neg, i, j = heapq.heappop(heap)
-        if parent[i] != i or parent[j] != j or not edge[i, j] or weight[i, j] != -neg:
+        if not edge[i, j] or weight[i, j] != -neg:  # a contracted node keeps no edge
             continue
         if span is not None and span[i, j] > max_span:
             continue
-        if degree[i] < degree[j]:
+        if edge[i].sum() < edge[j].sum():  # the node of more edges survives
             i, j = j, i
         parent[j] = i
         members[i] += members[j]
@@ -114,14 +113,12 @@ def greedy_additive_contraction(
             span[:, i] = span[i]
         others = np.flatnonzero(edge[j])
         others = others[others != i]
-        degree[others[edge[i, others]]] -= 1  # they lose j and had i already
         weight[i, others] += weight[j, others]
         edge[i, others] = True
         edge[i, j] = False
         weight[:, i] = weight[i]
         edge[:, i] = edge[i]
         edge[j] = edge[:, j] = False
-        degree[i], degree[j] = edge[i].sum(), 0
         for k in others[weight[i, others] > 0].tolist():
             heapq.heappush(heap, (-float(weight[i, k]), min(i, k), max(i, k)))
     roots = np.empty(n, dtype=np.int64)

@@ -431,15 +431,18 @@ def _rasterise_views(
     cameras: Sequence[Camera], masks: Sequence[MaskSource], clouds: Clouds, config: CountingConfig,
     semantic_only: bool, report: Progress,
 ) -> tuple[list[ViewCells | None], list[list[np.ndarray]]]:
-    """Every view rasterised once (None: no crop in it), and cropnerf+'s size samples of the
-    :func:`cropnerf_ns.counting.size.measured_views` (:func:`cropnerf_ns.counting.size.size_regions`)."""
+    """Every view rasterised once (None: no crop in it), and cropnerf+'s size samples
+    (:func:`cropnerf_ns.counting.size.size_regions`) of the :func:`cropnerf_ns.counting.size.measured_views`
+    that hold crop."""
     measure = set(measured_views(len(cameras), config).tolist()) if config.variant == "cropnerf+" else set()
 
     def rasterise(j: int, mask: np.ndarray) -> tuple[ViewCells | None, list[np.ndarray] | None]:
         view = rasterise_view(cameras[j], mask, clouds, config)
-        regions = None if view is None else region_diameters(view, config.boundary_px)
+        if view is None:
+            return None, None
+        regions = region_diameters(view, config.boundary_px)
         samples = size_regions(view, regions, config, semantic_only) if j in measure else None
-        return (None if view is None else ViewCells.of(view, regions[0])), samples
+        return ViewCells.of(view, regions[0]), samples
 
     rasters = _map_views(rasterise, masks, cameras, list(range(len(cameras))), "views", report)
     return [r[0] for r in rasters], [r[1] for r in rasters if r[1] is not None]

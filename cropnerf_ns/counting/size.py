@@ -60,17 +60,14 @@ def _blocked_limits(config: CountingConfig) -> np.ndarray:
 
 
 def size_regions(
-    view: ViewRaster | None, regions: tuple[np.ndarray, np.ndarray] | None, config: CountingConfig,
-    semantic_only: bool = False,
+    view: ViewRaster, regions: tuple[np.ndarray, np.ndarray], config: CountingConfig, semantic_only: bool = False
 ) -> list[np.ndarray]:
     """One view's size samples: per rim limit of ``_blocked_limits``, the ``(diameter, elongation)`` (k, 2) of
-    its usable mask regions hidden at most that much (world units; none for a view without crop).
+    its usable mask regions hidden at most that much (world units).
 
     ``regions`` is the view's :func:`cropnerf_ns.counting.evidence.region_diameters`.
     """
     limits = _blocked_limits(config)
-    if view is None or regions is None:
-        return [np.zeros((0, 2)) for _ in limits]
     diameters, usable, blocked = mask_regions(view, regions, config.size_min_coverage)
     usable &= np.isfinite(diameters) & (diameters > 0)
     elongations = np.ones_like(diameters) if semantic_only else region_elongation(view)
