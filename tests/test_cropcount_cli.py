@@ -18,6 +18,7 @@ from scipy import ndimage
 
 from counting_scenes import render_mask, ring_cameras, sphere_points
 from cropnerf_ns.cli._output import atomic_path
+from cropnerf_ns.cli.count_folder import CountError, read_count
 from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, landing_warning, main
 from cropnerf_ns.counting import CountingConfig, CountingResult
 from cropnerf_ns.data import load_scene
@@ -339,3 +340,37 @@ def test_a_landing_far_below_the_estimate_is_warned_of_with_a_command_that_count
     assert Image.open(tmp_path / "cropcount-first-size" / "instances.png").format == "PNG"  # to compare with
     seeded = landing_warning(result(estimate, 0.6 * estimate, config=CountingConfig(seed=3)), out, scene)
     assert "--seed 3 --instance-diameter" in seeded  # the other counting options are passed on
+
+
+def test_a_count_folder_reads_back_as_written_and_a_broken_one_says_what_to_do(scene, tmp_path):
+    """``read_count`` (what the viewer's overlay draws) gives back the written instances; a folder without a
+    count, a count.json that is not one, a cut-off instances.ply or one of another count each raise one line."""
+    out = tmp_path / "out"
+    assert main(_args(scene, out)) == 0
+    counted = read_count(out)
+    written = json.loads((out / "count.json").read_text())
+    cloud = o3d.t.io.read_point_cloud(str(out / "instances.ply"))
+    ids = cloud.point.instance.numpy().reshape(-1)
+    assert counted.count == 3 and counted.ids.tolist() == [i["id"] for i in written["instances"]]
+    np.testing.assert_allclose(counted.centroids, [i["centroid"] for i in written["instances"]])
+    np.testing.assert_allclose(counted.points, cloud.point.positions.numpy()[ids >= 0])
+    assert counted.colours.dtype == np.uint8 and len(np.unique(counted.colours, axis=0)) == 3
+    assert counted.diameters == pytest.approx([0.06] * 3, rel=0.15)
+
+    def refusal(folder: Path) -> str:
+        with pytest.raises(CountError) as err:
+            read_count(folder)
+        assert "\n" not in str(err.value)
+        return str(err.value)
+
+    assert refusal(tmp_path / "none").startswith(f"{tmp_path / 'none' / 'count.json'}: no count there; run ns-cropcount")
+    broken = shutil.copytree(out, tmp_path / "broken")
+    (broken / "count.json").write_text("{")
+    assert refusal(broken).startswith(f"{broken / 'count.json'}: not a count.json of ns-cropcount")
+    shutil.copy(out / "count.json", broken / "count.json")
+    data = (out / "instances.ply").read_bytes()
+    (broken / "instances.ply").write_bytes(data[: len(data) - 100])
+    assert refusal(broken).startswith(f"{broken / 'instances.ply'}: missing, cut off")
+    shutil.copy(out / "instances.ply", broken / "instances.ply")
+    (broken / "count.json").write_text(json.dumps({**written, "count": 2, "instances": written["instances"][:2]}))
+    assert refusal(broken).startswith(f"{broken / 'instances.ply'}: its instances are not those of")

@@ -9,9 +9,11 @@ and stop before any model is loaded.
 from __future__ import annotations
 
 import copy
+import inspect
 import json
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from conftest import BIN, ENV, TrainedRun
 from cropnerf_ns.cli.cropcount import CropCountArgs, main
+from cropnerf_ns.export.loading import inspect_run, load_trained
 from cropnerf_ns.export.scoring import centroid_scores
 
 MIN_F1 = 0.8
@@ -103,6 +106,59 @@ def test_points_mode_on_the_written_clouds_gives_the_same_count(counted, trained
     assert again["count"] == first["count"]
     assert again["parameters"]["instance_diameter_passes"] == first["parameters"]["instance_diameter_passes"]
     assert [i["centroid"] for i in again["instances"]] == [i["centroid"] for i in first["instances"]]
+
+
+@ONE_COUNT
+def test_the_viewer_draws_the_count_on_the_plant(counted, trained_cotton, tmp_path, monkeypatch) -> None:
+    """nerfstudio's viewer, built on the trained pipeline, draws the count of ``<run folder>/cropcount`` (or of the
+    panel's folder) with the model's controls: the instances' points and one label per instance, placed where the
+    export's own fit of the model's cameras maps the transforms.json frame (an independent route to the frame)."""
+    from nerfstudio.configs.base_config import ViewerConfig
+    from nerfstudio.viewer.viewer import Viewer
+
+    done, out = counted
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    trained = load_trained(inspect_run(trained_cotton.workdir / trained_cotton.config))
+    model, run = trained.pipeline.model, tmp_path / "run"
+    viewer = Viewer(ViewerConfig(websocket_host="127.0.0.1"), log_filename=run / "viewer_log_filename.txt",
+                    datapath=trained_cotton.scene, pipeline=trained.pipeline)
+    try:
+        assert model.count_status.value.startswith(f"error: {run / 'cropcount' / 'count.json'}: no count there; run")
+        drawn: dict[str, list] = {"clouds": [], "labels": []}
+        scene = viewer.viser_server.scene
+        for kind, method in (("clouds", "add_point_cloud"), ("labels", "add_label")):
+            original = getattr(scene, method)
+            record = lambda *a, _o=original, _k=kind, **kw: drawn[_k].append(  # noqa: E731
+                inspect.signature(_o).bind(*a, **kw).arguments) or _o(*a, **kw)
+            monkeypatch.setattr(scene, method, record)
+
+        def status_becomes(text: str) -> str:
+            deadline = time.monotonic() + 30  # the viewer runs each control's callback in a thread
+            while not model.count_status.value.startswith(text) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            return model.count_status.value
+
+        result = json.loads((out / "count.json").read_text())
+        shutil.copytree(out, run / "cropcount")
+        model.count_folder.value = ""  # an edit of the panel's folder draws again; empty is the run's count
+        assert status_becomes("Count:") == f"Count: {result['count']} ({run / 'cropcount'})"
+        cloud = o3d.t.io.read_point_cloud(str(out / "instances.ply"))
+        ids = cloud.point.instance.numpy().reshape(-1)
+        points = trained.frame.to_data(drawn["clouds"][-1]["points"].astype(np.float64) / 10)
+        np.testing.assert_allclose(points, cloud.point.positions.numpy()[ids >= 0], atol=1e-4)
+        labels = drawn["labels"][-result["count"]:]
+        assert [int(label_kw["text"]) for label_kw in labels] == [i["id"] for i in result["instances"]]
+        centroids = trained.frame.to_data(np.array([label_kw["position"] for label_kw in labels]) / 10)
+        np.testing.assert_allclose(centroids, [i["centroid"] for i in result["instances"]], atol=1e-4)
+
+        model.count_shown.value = False
+        assert status_becomes("hidden") == "hidden" and model.count_overlay.shown is None
+        model.count_folder.value = str(tmp_path / "nowhere")
+        model.count_shown.value = True
+        assert status_becomes("error:").startswith(f"error: {tmp_path / 'nowhere' / 'count.json'}: no count there")
+        assert model.count_overlay.shown is None
+    finally:
+        viewer.viser_server.stop()
 
 
 def test_views_without_masks_are_left_out_and_the_count_holds(trained_cotton, tmp_path) -> None:

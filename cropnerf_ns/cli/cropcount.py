@@ -44,6 +44,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from cropnerf_ns.cli._output import atomic_path, write_json_atomic, write_text_atomic
+from cropnerf_ns.cli.count_folder import (
+    COUNT_FILE, CROP_FILE, CSV_FILE, DEFAULT_OUTPUT, ENV_FILE, PICTURE_FILE, PLY_FILE,
+)
 from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, check_points, count_instances
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
@@ -56,14 +59,6 @@ if TYPE_CHECKING:
     from cropnerf_ns.export.clouds import Clouds  # torch and nerfstudio: only --load-config loads them
 
 CONSOLE = Console(stderr=False)
-COUNT_FILE = "count.json"
-PLY_FILE = "instances.ply"
-CSV_FILE = "instances.csv"
-ENV_FILE = "env.ply"
-CROP_FILE = "crop.ply"
-PICTURE_FILE = "instances.png"
-DEFAULT_OUTPUT = "cropcount"
-"""``--load-config`` writes into ``<run folder>/cropcount`` unless ``--output-dir`` is given."""
 MIN_MASKED_SHARE = 0.25
 """``--load-config`` warns when fewer than this share of the views have masks: from a trained CPU model, masks on
 5 / 10 / 20 of 147 views counted 16 / 26 / 19 of 20 bolls and 108 / 98 / 29 of 20 apples, 40 views 20 and 21 of

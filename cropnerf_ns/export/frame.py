@@ -42,6 +42,13 @@ class SceneFrame:
         """(N, 3) points of the model frame in the transforms.json frame (scene units)."""
         return ((np.asarray(points, dtype=np.float64) - self.translation) / self.scale) @ self.rotation
 
+    @classmethod
+    def from_dataparser(cls, transform: np.ndarray, scale: float) -> "SceneFrame":
+        """The frame of nerfstudio's ``dataparser_transform`` (3, 4) and ``dataparser_scale``, as its
+        dataparser applies them to poses: ``x_model = scale * (transform[:, :3] @ x_data + transform[:, 3])``."""
+        matrix = np.asarray(transform, dtype=np.float64)[:3, :4]
+        return cls(rotation=matrix[:, :3], translation=float(scale) * matrix[:, 3], scale=float(scale))
+
 
 def fit_scene_frame(data_poses: np.ndarray, model_poses: np.ndarray) -> SceneFrame:
     """The similarity taking camera-to-world ``data_poses`` (N, 3|4, 4) onto ``model_poses`` of the same views.

@@ -2,9 +2,10 @@
 
 Adds to :class:`NerfactoModel`: the crop head of :class:`CropField`, its
 rendered probability (outputs ``crop_probability`` in [0, 1] and, outside
-training, ``crop_colormap`` for the viewer) and a binary cross-entropy loss
+training, ``crop_colormap`` for the viewer), a binary cross-entropy loss
 against the semantic masks (``crop_mask`` in the batch: 0 background, 1 crop,
-:data:`UNKNOWN` where a view has no mask). Batches drawn by
+:data:`UNKNOWN` where a view has no mask) and viewer controls that draw a
+count of ``ns-cropcount`` over the scene (:class:`CountOverlay`). Batches drawn by
 :class:`~cropnerf_ns.data.sampler.CropPixelSampler` carry per-ray importance
 weights; the colour loss is weighted by them, so the crop-heavy batches do not
 bias colour and density. Also makes Nerfacto usable offline
@@ -30,9 +31,11 @@ from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 from nerfstudio.utils import colormaps
 from nerfstudio.utils.external import TCNN_EXISTS
 from nerfstudio.utils.rich_utils import CONSOLE
+from nerfstudio.viewer.viewer_elements import ViewerCheckbox, ViewerText
 
 from cropnerf_ns.data.dataset import UNKNOWN
 from cropnerf_ns.data.sampler import RAY_WEIGHT
+from cropnerf_ns.model.count_overlay import CountOverlay
 from cropnerf_ns.model.field import CropField, DensityShaping
 
 _EPS = 1e-6
@@ -156,6 +159,23 @@ class CropNerfModel(NerfactoModel):
         # loads whether or not the weights are on the machine that reads it.
         self._register_state_dict_hook(_drop_lpips_keys)
         self.register_load_state_dict_post_hook(_forget_missing_lpips_keys)
+        # The viewer's controls (GARField's way: found on the model by the viewer, inert without one).
+        self.count_overlay = CountOverlay(on_setup=self._show_count)
+        self.count_folder = ViewerText(
+            "Count folder", "", cb_hook=lambda _: self._show_count(),
+            hint="ns-cropcount's --output-dir; empty: <run folder>/cropcount, where --load-config writes",
+        )
+        self.count_shown = ViewerCheckbox("Show the counted instances", True, cb_hook=lambda _: self._show_count())
+        self.count_status = ViewerText("Count", "", disabled=True)
+
+    def _show_count(self) -> None:
+        """Draw the count of the panel's folder (empty: the run's), or none while the box is unticked."""
+        if not self.count_shown.value:
+            self.count_overlay.hide()
+            self.count_status.value = "hidden"
+            return
+        folder = self.count_folder.value.strip()
+        self.count_status.value = self.count_overlay.show(Path(folder) if folder else None)
 
     def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
         """Nerfacto's callbacks, plus the switch that lets the crop loss shape the density after its warm-up."""
