@@ -57,6 +57,8 @@ def test_the_trained_model_counts_the_true_crops_in_the_transforms_json_frame(co
     result = json.loads((out / "count.json").read_text())
     assert lines[-1] == f"Count: {result['count']}"
     assert any(line.startswith(f"Scene: {trained_cotton.scene}") and "training folder" in line for line in lines)
+    assert (f"To see the instances over the scene: cd {trained_cotton.workdir} && ns-viewer --load-config"
+            f" {trained_cotton.config} (then enter {out} as its Count folder)") in lines
     truth = json.loads((trained_cotton.scene / "ground_truth.json").read_text())
     centres = np.array([inst["center"] for inst in truth["instances"]])
     radii = np.array([inst["diameter"] / 2 for inst in truth["instances"]])

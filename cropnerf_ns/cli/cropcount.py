@@ -51,7 +51,7 @@ from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, 
 from cropnerf_ns.data.normalisation import normalisation_scale
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
 from cropnerf_ns.export.config import ExportConfig
-from cropnerf_ns.export.loading import ExportError, TrainedModel, inspect_run, load_trained
+from cropnerf_ns.export.loading import ExportError, RunInfo, TrainedModel, inspect_run, load_trained, training_folder
 from cropnerf_ns.export.ply import ply_is_complete, ply_layout, write_points_ply
 from cropnerf_ns.export.scene_check import frame_problem
 
@@ -375,8 +375,21 @@ def _count_trained(args: CropCountArgs) -> int:
     write_clouds(output_dir, clouds)
     write_picture(output_dir / PICTURE_FILE, clouds.crop_points, result.labels, result.count)
     write_outputs(output_dir, clouds.crop_points, result, parameters)
-    _finish(result, output_dir, [ENV_FILE, CROP_FILE, PICTURE_FILE])
+    _finish(result, output_dir, [ENV_FILE, CROP_FILE, PICTURE_FILE], viewer_hint(info, output_dir))
     return 0
+
+
+def viewer_hint(info: RunInfo, output_dir: Path) -> str:
+    """The command that shows the count over the scene in ``ns-viewer`` (run where training ran, as config.yml's
+    paths are relative to it), and the count folder to enter there unless it is the run's default."""
+    folder = training_folder(info.config, info.config_path)
+    config = info.config_path.relative_to(folder) if folder is not None else info.config_path
+    command = f"ns-viewer --load-config {shlex.quote(str(config))}"
+    if folder is not None:
+        command = f"cd {shlex.quote(str(folder))} && {command}"
+    default = output_dir.absolute() == info.config_path.parent / DEFAULT_OUTPUT
+    where = "" if default else f" (then enter {output_dir.absolute()} as its Count folder)"
+    return f"To see the instances over the scene: {command}{where}"
 
 
 def few_masks_warning(scene: Scene) -> str | None:
@@ -418,11 +431,13 @@ def landing_warning(result: CountingResult, output_dir: Path, scene_path: Path) 
     )
 
 
-def _finish(result: CountingResult, output_dir: Path, extra: list[str]) -> None:
+def _finish(result: CountingResult, output_dir: Path, extra: list[str], hint: str = "") -> None:
     for note in result.warnings:
         CONSOLE.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
     names = ", ".join([PLY_FILE, CSV_FILE, *extra])
     CONSOLE.print(f"Wrote {output_dir / COUNT_FILE}, {names}", highlight=False, soft_wrap=True)
+    if hint:
+        CONSOLE.print(hint, highlight=False, soft_wrap=True)
     CONSOLE.print(f"[bold]Count: {result.count}[/]", highlight=False)
 
 

@@ -16,7 +16,7 @@ import importlib
 _LAZY = {
     "CloudExporter": "clouds", "Clouds": "clouds", "ExportConfig": "config",
     "ExportError": "loading", "RunInfo": "loading", "TrainedModel": "loading", "inspect_run": "loading",
-    "load_trained": "loading",
+    "load_trained": "loading", "training_folder": "loading",
     "FrameError": "frame", "SceneFrame": "frame", "fit_scene_frame": "frame",
     "PlyLayout": "ply", "ply_is_complete": "ply", "ply_layout": "ply", "write_points_ply": "ply",
     "frame_problem": "scene_check",

@@ -173,7 +173,7 @@ def _resolve_scene(config, config_path: Path, data: Optional[Path]) -> tuple[Pat
     if stored.is_absolute():
         candidates.append((stored, "config.yml (absolute path)"))
     else:
-        train_dir = _training_folder(config, config_path)
+        train_dir = training_folder(config, config_path)
         if train_dir is not None:
             candidates.append((train_dir / stored, f"config.yml's {stored} relative to the training folder {train_dir}"))
         candidates.append((Path.cwd() / stored, f"config.yml's {stored} relative to the working folder"))
@@ -185,7 +185,7 @@ def _resolve_scene(config, config_path: Path, data: Optional[Path]) -> tuple[Pat
     )
 
 
-def _training_folder(config, config_path: Path) -> Optional[Path]:
+def training_folder(config, config_path: Path) -> Optional[Path]:
     """The folder ``ns-train`` ran in: the run folder minus ``output_dir/experiment/method/timestamp``."""
     output_dir = Path(config.output_dir)
     if output_dir.is_absolute():
