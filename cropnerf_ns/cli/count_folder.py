@@ -86,7 +86,5 @@ def _instance_cloud(path: Path, vertices: int) -> tuple[np.ndarray, np.ndarray, 
         cloud = o3d.t.io.read_point_cloud(str(path))
     points = cloud.point.positions.numpy().astype(np.float64).reshape(-1, 3)
     labels = cloud.point["instance"].numpy().astype(np.int64).reshape(-1)
-    colours = cloud.point.colors.numpy() if "colors" in cloud.point else np.full((len(points), 3), 128)
-    if colours.dtype != np.uint8:  # open3d gives float colours for some readers
-        colours = np.clip(np.rint(np.asarray(colours, dtype=np.float64) * 255), 0, 255)
+    colours = cloud.point.colors.numpy() if "colors" in cloud.point else np.full((len(points), 3), 128)  # grey
     return points, colours.astype(np.uint8).reshape(-1, 3), labels
