@@ -35,7 +35,7 @@ from counting_accuracy import (  # noqa: E402
     write_results,
 )
 
-from cropnerf_ns.cli._output import write_text_atomic  # noqa: E402
+from cropnerf_ns.outputs.atomic import write_text_atomic  # noqa: E402
 from cropnerf_ns.counting import CountingConfig, count_instances  # noqa: E402
 from cropnerf_ns.counting.confidence import INTERVAL_LEVEL, count_interval, interval_scale  # noqa: E402
 

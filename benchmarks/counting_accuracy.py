@@ -56,7 +56,7 @@ import open3d as o3d
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from cropnerf_ns.cli._output import write_text_atomic
+from cropnerf_ns.outputs.atomic import write_text_atomic
 from cropnerf_ns.counting import TUNABLE, VARIANTS, CountingConfig, count_instances
 from cropnerf_ns.counting.config import FRACTIONS
 from cropnerf_ns.data import load_scene

@@ -37,7 +37,7 @@ from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocati
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.scripts.train import _set_random_seed
 
-from cropnerf_ns.cli._output import write_text_atomic
+from cropnerf_ns.outputs.atomic import write_text_atomic
 from cropnerf_ns.method_configs import METHODS
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
 from heldout_iou import score_heldout, score_text

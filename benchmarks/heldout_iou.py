@@ -35,7 +35,7 @@ from typing import Dict, Optional
 import numpy as np
 import torch
 
-from cropnerf_ns.cli._output import write_json_atomic
+from cropnerf_ns.outputs.atomic import write_json_atomic
 from cropnerf_ns.data.dataset import UNKNOWN, semantic_mask
 from cropnerf_ns.export.loading import ExportError, inspect_run, load_trained
 

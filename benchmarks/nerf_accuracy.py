@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cropnerf_ns.cli._output import write_json_atomic, write_text_atomic
+from cropnerf_ns.outputs.atomic import write_json_atomic, write_text_atomic
 from cropnerf_ns.export.scoring import centroid_scores
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
 

@@ -29,7 +29,7 @@ from counting_accuracy import BLENDER_DEV
 from nerf_accuracy import evaluate
 from sparse_masks import SPECS
 
-from cropnerf_ns.cli._output import write_json_atomic, write_text_atomic
+from cropnerf_ns.outputs.atomic import write_json_atomic, write_text_atomic
 from cropnerf_ns.cli.pick_views import pick_views
 from cropnerf_ns.data import load_scene
 from cropnerf_ns.data.scene import MASKS_DIR

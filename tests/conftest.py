@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import pytest
 
-from cropnerf_ns.cli._output import write_text_atomic
+from cropnerf_ns.outputs.atomic import write_text_atomic
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
 
 SMALL_SCENE = SceneConfig(num_views=30, width=320, height=240, seed=0)

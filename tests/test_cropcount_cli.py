@@ -17,8 +17,8 @@ from PIL import Image
 from scipy import ndimage
 
 from counting_scenes import sphere_scene, write_ply
-from cropnerf_ns.cli._output import atomic_path
-from cropnerf_ns.cli.count_folder import CountError, read_count
+from cropnerf_ns.outputs.atomic import atomic_path
+from cropnerf_ns.outputs.count_folder import CountError, read_count
 from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, landing_warning, main
 from cropnerf_ns.counting import CountingConfig, CountingResult
 from cropnerf_ns.data import load_scene
@@ -112,19 +112,20 @@ def _error_line(capsys) -> str:
 
 
 def test_missing_and_unreadable_ply(scene, tmp_path, capsys):
-    assert main(_args(scene, tmp_path, crop=tmp_path / "missing.ply")) == 1
+    out = tmp_path / "out"
+    assert main(_args(scene, out, crop=tmp_path / "missing.ply")) == 1
     line = _error_line(capsys)
     assert "missing.ply" in line and "not found" in line
     junk = tmp_path / "junk.ply"
     junk.write_bytes(b"\x00\x01 not a point cloud")
-    assert main(_args(scene, tmp_path, crop=junk)) == 1
+    assert main(_args(scene, out, crop=junk)) == 1
     line = _error_line(capsys)
     assert "junk.ply" in line and "not a PLY" in line
     broken = tmp_path / "broken.ply"
     broken.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n2\n3\n")
-    assert main(_args(scene, tmp_path, crop=broken)) == 1
+    assert main(_args(scene, out, crop=broken)) == 1
     assert "broken.ply" in _error_line(capsys)
-    assert not (tmp_path / "count.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.ply", "junk.ply"]  # nothing written, nothing left
 
 
 def test_nan_points(scene, tmp_path, capsys):
@@ -144,7 +145,7 @@ def test_cloud_in_no_view(scene, tmp_path, capsys):
 
 
 def test_a_ply_cut_off_mid_file_is_refused(scene, tmp_path, capsys):
-    from cropnerf_ns.export.ply import ply_layout, write_points_ply
+    from cropnerf_ns.data.ply import ply_layout, write_points_ply
 
     pts = np.asarray(o3d.io.read_point_cloud(str(scene / "crop.ply")).points)
     cut = tmp_path / "cut.ply"

@@ -13,8 +13,8 @@ import torch
 
 from cropnerf_ns.data.dataparser import CropDataParserConfig
 from cropnerf_ns.data.scene import load_scene
-from cropnerf_ns.export.frame import FrameError, fit_scene_frame
-from cropnerf_ns.export.ply import ply_is_complete, ply_layout, write_points_ply
+from cropnerf_ns.data.frame import FrameError, fit_scene_frame
+from cropnerf_ns.data.ply import ply_is_complete, ply_layout, write_points_ply
 from cropnerf_ns.export.scene_check import frame_problem, frame_shares
 
 

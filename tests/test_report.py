@@ -13,7 +13,8 @@ import pytest
 from PIL import Image
 
 from counting_scenes import sphere_scene
-from cropnerf_ns.cli.cropcount import CropCountArgs, instance_colours, main
+from cropnerf_ns.cli.cropcount import CropCountArgs, main
+from cropnerf_ns.outputs.count_folder import instance_colours
 from cropnerf_ns.counting import CountingConfig
 
 CENTERS = [(0.0, 0.0, 0.0), (0.06, 0.0, 0.0), (0.0, 0.2, 0.05), (0.1, -0.15, 0.0)]
@@ -90,7 +91,7 @@ def test_chromium_renders_the_report_with_its_numbered_outlines_and_no_console_e
 
 
 def test_the_viewer_panel_gives_the_interval_and_the_legend_of_the_doubtful_marks(counted):
-    from cropnerf_ns.cli.count_folder import read_count
+    from cropnerf_ns.outputs.count_folder import read_count
     from cropnerf_ns.model.count_overlay import count_status
 
     summary = json.loads((counted / "count.json").read_text())

@@ -11,7 +11,7 @@ Two modes:
 - Points mode (``--data SCENE --crop-cloud CROP.ply --env-cloud ENV.ply``): the
   clouds are PLY files in the frame of the scene's ``transforms.json``.
 
-Writes, atomically, into ``--output-dir``:
+Writes ``--output-dir`` as a whole (the previous count there is replaced in one step, never mixed with the new):
 
 - ``count.json``: ``count``, ``count_interval`` [lo, hi] at ``interval_level`` (0.9), ``instances`` (id,
   centroid, num_points, bbox_min, bbox_max, diameter; scene frame and units; ``confidence``, the share of view
@@ -24,16 +24,13 @@ Writes, atomically, into ``--output-dir``:
   viewpoints, the count in the title, doubtful instances numbered in red);
 - ``report.html`` (unless ``--no-report``): one page that opens from disk, the count, its interval and
   parameters, and the photos of the views that see the most instances with every counted instance outlined
-  and numbered beside the view's mask (:mod:`cropnerf_ns.cli.report`).
+  and numbered beside the view's mask (:mod:`cropnerf_ns.outputs.report`).
 
 Every bad input stops with one ``error:`` line and exit code 1 before anything is written.
 """
 
 from __future__ import annotations
 
-import colorsys
-import csv
-import io
 import shlex
 import sys
 import warnings
@@ -47,19 +44,20 @@ import tyro
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cropnerf_ns.cli._output import atomic_path, write_json_atomic, write_text_atomic
-from cropnerf_ns.cli.report import write_report
-from cropnerf_ns.cli.count_folder import (
-    COUNT_FILE, CROP_FILE, CSV_FILE, DEFAULT_OUTPUT, DOUBTFUL, ENV_FILE, PICTURE_FILE, PLY_FILE, REPORT_FILE,
-)
 from cropnerf_ns.counting import CountingConfig, CountingError, CountingResult, check_points, count_instances
-from cropnerf_ns.counting.confidence import INTERVAL_LEVEL
 from cropnerf_ns.data.normalisation import normalisation_scale
+from cropnerf_ns.data.ply import ply_is_complete, ply_layout
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
 from cropnerf_ns.export.config import ExportConfig
 from cropnerf_ns.export.loading import ExportError, RunInfo, TrainedModel, inspect_run, load_trained, training_folder
-from cropnerf_ns.export.ply import ply_is_complete, ply_layout, write_points_ply
 from cropnerf_ns.export.scene_check import frame_problem
+from cropnerf_ns.outputs.atomic import FolderReplacement, OutputError
+from cropnerf_ns.outputs.count_folder import (
+    COUNT_FILE, COUNT_FILES, CROP_FILE, CSV_FILE, DEFAULT_OUTPUT, ENV_FILE, PICTURE_FILE, PLY_FILE, REPORT_FILE,
+    estimated_bytes, interval_line, write_cloud, write_count_files,
+)
+from cropnerf_ns.outputs.picture import write_picture
+from cropnerf_ns.outputs.report import write_report
 
 if TYPE_CHECKING:
     from cropnerf_ns.export.clouds import Clouds  # torch and nerfstudio: only --load-config loads them
@@ -82,6 +80,9 @@ masks' estimate, or ``--instance-diameter``): on NeRF clouds every such landing 
 now stop at the masks' estimate over ``1 + size_tolerance`` (0.83 of it,
 :func:`cropnerf_ns.counting.size.bounded_landing`), so from the estimate only a probe that was kept goes below this
 share. The warning changes no count."""
+
+
+OUTPUT_FIX = "give --output-dir a new or empty folder you can write, or a count folder to replace"
 
 
 class InputError(Exception):
@@ -173,130 +174,6 @@ def count_scene_points(
     return result, scale
 
 
-def instance_colours(labels: np.ndarray) -> np.ndarray:
-    """(N, 3) float colours: a distinct hue per instance id (golden-ratio steps), grey for -1."""
-    ids = np.unique(labels[labels >= 0])
-    table = {int(i): colorsys.hsv_to_rgb((0.618034 * i) % 1.0, 0.75, 0.95) for i in ids}
-    colours = np.full((len(labels), 3), 0.5)
-    for i, rgb in table.items():
-        colours[labels == i] = rgb
-    return colours
-
-
-def write_instance_ply(path: Path, points: np.ndarray, labels: np.ndarray) -> None:
-    """Binary PLY: double x, y, z, uchar red, green, blue (by instance) and int ``instance`` (-1 = outlier)."""
-    write_points_ply(
-        path, points, instance_colours(labels), {"instance": np.asarray(labels, dtype=np.int32)},
-        comment="crop points by instance (-1 = outlier), scene frame",
-    )
-
-
-def write_outputs(output_dir: Path, crop: np.ndarray, result: CountingResult, parameters: dict) -> None:
-    """Write instances.ply, instances.csv and (last) count.json, each atomically."""
-    output_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(output_dir / PLY_FILE) as tmp:
-        write_instance_ply(tmp, crop, result.labels)
-
-    rows = io.StringIO()
-    writer = csv.writer(rows, lineterminator="\n")
-    writer.writerow(
-        ["id", "num_points", "centroid_x", "centroid_y", "centroid_z", "bbox_min_x", "bbox_min_y", "bbox_min_z",
-         "bbox_max_x", "bbox_max_y", "bbox_max_z", "diameter", "confidence", "views_seen", "mean_reliability"]
-    )
-    for inst in result.instances:
-        writer.writerow(
-            [inst.id, inst.num_points, *_floats(inst.centroid), *_floats(inst.bbox_min), *_floats(inst.bbox_max),
-             f"{inst.diameter:.6g}", f"{inst.confidence:.3g}", inst.views_seen, f"{inst.mean_reliability:.3g}"]
-        )
-    write_text_atomic(output_dir / CSV_FILE, rows.getvalue())
-
-    write_json_atomic(
-        output_dir / COUNT_FILE,
-        {
-            "count": result.count,
-            "count_interval": None if result.count_interval is None else list(result.count_interval),
-            "interval_level": INTERVAL_LEVEL,
-            "instances": [
-                {
-                    "id": inst.id,
-                    "centroid": [float(x) for x in inst.centroid],
-                    "num_points": inst.num_points,
-                    "bbox_min": [float(x) for x in inst.bbox_min],
-                    "bbox_max": [float(x) for x in inst.bbox_max],
-                    "diameter": inst.diameter,
-                    "confidence": inst.confidence,
-                    "views_seen": inst.views_seen,
-                    "mean_reliability": inst.mean_reliability,
-                }
-                for inst in result.instances
-            ],
-            "units": "scene units of transforms.json; diameter = equivalent diameter; confidence = share of view"
-            " resamples in which the instance survives as one instance",
-            "warnings": list(result.warnings),
-            "parameters": parameters,
-        },
-    )
-
-
-def _floats(values: np.ndarray) -> list[str]:
-    return [f"{float(v):.6g}" for v in values]
-
-
-def write_clouds(output_dir: Path, clouds: Clouds) -> None:
-    """Write env.ply and crop.ply (colour and ``crop_probability`` per point), each atomically."""
-    output_dir.mkdir(parents=True, exist_ok=True)
-    for name, points, colours, probability, what in (
-        (ENV_FILE, clouds.env_points, clouds.env_colours, clouds.env_crop_probability, "environment"),
-        (CROP_FILE, clouds.crop_points, clouds.crop_colours, clouds.crop_probability, "crop"),
-    ):
-        with atomic_path(output_dir / name) as tmp:
-            write_points_ply(
-                tmp, points, colours, {"crop_probability": np.asarray(probability, dtype=np.float32)},
-                comment=f"{what} cloud exported by ns-cropcount, transforms.json frame",
-            )
-
-
-def write_picture(path: Path, points: np.ndarray, labels: np.ndarray, result: CountingResult) -> None:
-    """``instances.png``: the crop points coloured by instance (outliers left out) from three viewpoints; each
-    doubtful instance (confidence below :data:`DOUBTFUL`) has its id written in red at its centroid."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    keep = labels >= 0
-    pts, colours = points[keep], instance_colours(labels[keep])
-    doubtful = [inst for inst in result.instances if inst.confidence < DOUBTFUL]
-    fig = plt.figure(figsize=(13.5, 4.8), dpi=100)
-    views = ((20, -60, "oblique", None), (0, 0, "side (along x)", "x"), (90, -90, "top (along z)", "z"))
-    for k, (elev, azim, name, edge_on) in enumerate(views):
-        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
-        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=colours, s=1.5, depthshade=False, linewidths=0)
-        if len(pts):
-            centre, half = (pts.max(0) + pts.min(0)) / 2, float(np.max(pts.max(0) - pts.min(0))) / 2 or 1.0
-            ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
-                   zlim=(centre[2] - half, centre[2] + half))
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=elev, azim=azim)
-        for inst in doubtful:
-            ax.text(*inst.centroid, str(inst.id), color="red", fontsize=8, fontweight="bold", zorder=10)
-        ax.set_title(name, fontsize=10)
-        for axis in "xyz":
-            if axis == edge_on:
-                getattr(ax, f"set_{axis}ticks")([])
-            else:
-                getattr(ax, f"set_{axis}label")(axis)
-    marked = f"{len(doubtful)}, their ids in red" if doubtful else "none"
-    fig.suptitle(
-        f"Count: {result.count}, {interval_text(result)} (transforms.json frame, one colour per instance)\n"
-        f"doubtful instances (confidence below {DOUBTFUL}): {marked}"
-    )
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
-
-
 def check_output_dir(path: Path) -> None:
     """:class:`InputError` if ``path`` (or a folder above it) exists and is not a folder."""
     for folder in (path, *path.parents):
@@ -319,8 +196,8 @@ def _print_errors(lines: list[str]) -> int:
     return 1
 
 
-def _count_points_mode(args: CropCountArgs) -> tuple[CountingResult, dict, Path, np.ndarray, np.ndarray, Scene]:
-    """Points mode: read and check the clouds, count; returns result, parameters, output folder, crop, env, scene."""
+def _count_points_mode(args: CropCountArgs) -> int:
+    """Points mode: read and check the clouds, count, write the count folder; returns the exit code."""
     missing = [name for name, value in (("--data", args.data), ("--crop-cloud", args.crop_cloud),
                                         ("--env-cloud", args.env_cloud), ("--output-dir", args.output_dir)) if value is None]
     if missing:
@@ -329,21 +206,35 @@ def _count_points_mode(args: CropCountArgs) -> tuple[CountingResult, dict, Path,
             " --crop-cloud CROP.ply --env-cloud ENV.ply --output-dir OUT (points mode)"
         )
     check_output_dir(args.output_dir)
-    scene = load_scene(args.data)
-    crop = read_cloud(args.crop_cloud, "crop cloud")
-    env = read_cloud(args.env_cloud, "environment cloud")
-    problem = frame_problem(scene, crop)
-    if problem:
-        raise InputError(f"{args.crop_cloud}: {problem}")
-    with _progress() as progress:
-        result, scale = count_scene_points(scene, crop, env, args.counting, progress)
-    parameters = {
-        **_count_parameters(args, result, scale, scene),
-        "data": str(args.data),
-        "crop_cloud": str(args.crop_cloud),
-        "env_cloud": str(args.env_cloud),
-    }
-    return result, parameters, args.output_dir, crop, env, scene
+    with FolderReplacement(args.output_dir, COUNT_FILES, OUTPUT_FIX) as out:
+        scene = load_scene(args.data)
+        crop = read_cloud(args.crop_cloud, "crop cloud")
+        env = read_cloud(args.env_cloud, "environment cloud")
+        problem = frame_problem(scene, crop)
+        if problem:
+            raise InputError(f"{args.crop_cloud}: {problem}")
+        out.reserve(estimated_bytes(len(crop), len(env)))
+        with _progress() as progress:
+            result, scale = count_scene_points(scene, crop, env, args.counting, progress)
+        parameters = {
+            **_count_parameters(args, result, scale, scene),
+            "data": str(args.data),
+            "crop_cloud": str(args.crop_cloud),
+            "env_cloud": str(args.env_cloud),
+        }
+        extra = ([PICTURE_FILE] if args.picture else []) + ([REPORT_FILE] if args.report else [])
+
+        def write(folder: Path) -> None:
+            if args.picture:
+                write_picture(folder / PICTURE_FILE, crop, result.labels, result)
+            if args.report:
+                write_report(folder / REPORT_FILE, scene, crop, env, result, parameters,
+                             folder / PICTURE_FILE if args.picture else None)
+            write_count_files(folder, crop, result, parameters)
+
+        out.commit(write)
+    _finish(result, args.output_dir, extra, removed=out.removed)
+    return 0
 
 
 def _count_parameters(args: CropCountArgs, result: CountingResult, scale: float, scene: Scene) -> dict:
@@ -362,51 +253,62 @@ def _count_parameters(args: CropCountArgs, result: CountingResult, scale: float,
 
 
 def _count_trained(args: CropCountArgs) -> int:
-    """``--load-config``: load, export, count, write; returns the exit code."""
+    """``--load-config``: load, export, count, write the count folder; returns the exit code."""
     if args.crop_cloud is not None or args.env_cloud is not None:
         raise InputError("--load-config exports its own clouds; leave out --crop-cloud and --env-cloud")
     info = inspect_run(args.load_config, args.data)
     output_dir = args.output_dir or info.config_path.parent / DEFAULT_OUTPUT
     check_output_dir(output_dir)
-    CONSOLE.print(f"Scene: {info.scene_path} (from {info.scene_source})", highlight=False, soft_wrap=True)
-    with _progress() as progress:
-        task = progress.add_task("Loading the model", total=None)
-        trained: TrainedModel = load_trained(info)
-        progress.update(task, total=1, completed=1)
-        CONSOLE.print(
-            f"Model: {trained.checkpoint} (step {trained.step}) on {trained.device}", highlight=False, soft_wrap=True
-        )
-        with warnings.catch_warnings():  # nerfstudio's camera indexing warns once per ray batch under torch 2.x
-            warnings.simplefilter("ignore", UserWarning)
-            clouds = args.export.setup().export(trained, progress_reporter(progress))
-        CONSOLE.print(
-            f"Exported {len(clouds.env_points)} environment and {len(clouds.crop_points)} crop points"
-            f" (plant box from the {clouds.box_source}, {clouds.rays_rendered} rays)", highlight=False,
-        )
-        problem = frame_problem(trained.scene, clouds.env_points, "environment cloud", masks=False)
-        if problem:
-            raise InputError(f"{info.config_path}: exported {problem}")
-        result, scale = count_scene_points(trained.scene, clouds.crop_points, clouds.env_points, args.counting, progress)
-    parameters = {
-        **_count_parameters(args, result, scale, trained.scene),
-        "load_config": str(info.config_path),
-        "checkpoint": str(trained.checkpoint),
-        "data": str(info.scene_path),
-        "data_source": info.scene_source,
-        "export": {k: v for k, v in vars(args.export).items() if not k.startswith("_")},
-        "plant_box_source": clouds.box_source,
-    }
-    notes = (few_masks_warning(trained.scene), landing_warning(result, output_dir, info.scene_path))
-    result = replace(result, warnings=(*result.warnings, *(note for note in notes if note)))
-    write_clouds(output_dir, clouds)
-    write_picture(output_dir / PICTURE_FILE, clouds.crop_points, result.labels, result)
-    extra = [ENV_FILE, CROP_FILE, PICTURE_FILE]
-    if args.report:
-        write_report(output_dir / REPORT_FILE, trained.scene, clouds.crop_points, clouds.env_points, result,
-                     parameters, output_dir / PICTURE_FILE)
-        extra.append(REPORT_FILE)
-    write_outputs(output_dir, clouds.crop_points, result, parameters)
-    _finish(result, output_dir, extra, viewer_hint(info, output_dir))
+    with FolderReplacement(output_dir, COUNT_FILES, OUTPUT_FIX) as out:
+        out.reserve(estimated_bytes(args.export.num_rays, args.export.num_rays))
+        CONSOLE.print(f"Scene: {info.scene_path} (from {info.scene_source})", highlight=False, soft_wrap=True)
+        with _progress() as progress:
+            task = progress.add_task("Loading the model", total=None)
+            trained: TrainedModel = load_trained(info)
+            progress.update(task, total=1, completed=1)
+            CONSOLE.print(
+                f"Model: {trained.checkpoint} (step {trained.step}) on {trained.device}", highlight=False,
+                soft_wrap=True,
+            )
+            with warnings.catch_warnings():  # nerfstudio's camera indexing warns once per ray batch under torch 2.x
+                warnings.simplefilter("ignore", UserWarning)
+                clouds = args.export.setup().export(trained, progress_reporter(progress))
+            CONSOLE.print(
+                f"Exported {len(clouds.env_points)} environment and {len(clouds.crop_points)} crop points"
+                f" (plant box from the {clouds.box_source}, {clouds.rays_rendered} rays)", highlight=False,
+            )
+            problem = frame_problem(trained.scene, clouds.env_points, "environment cloud", masks=False)
+            if problem:
+                raise InputError(f"{info.config_path}: exported {problem}")
+            out.reserve(estimated_bytes(len(clouds.crop_points), len(clouds.env_points)))
+            result, scale = count_scene_points(
+                trained.scene, clouds.crop_points, clouds.env_points, args.counting, progress
+            )
+        parameters = {
+            **_count_parameters(args, result, scale, trained.scene),
+            "load_config": str(info.config_path),
+            "checkpoint": str(trained.checkpoint),
+            "data": str(info.scene_path),
+            "data_source": info.scene_source,
+            "export": {k: v for k, v in vars(args.export).items() if not k.startswith("_")},
+            "plant_box_source": clouds.box_source,
+        }
+        notes = (few_masks_warning(trained.scene), landing_warning(result, output_dir, info.scene_path))
+        result = replace(result, warnings=(*result.warnings, *(note for note in notes if note)))
+
+        def write(folder: Path) -> None:
+            write_cloud(folder / ENV_FILE, clouds.env_points, clouds.env_colours, clouds.env_crop_probability,
+                        "environment")
+            write_cloud(folder / CROP_FILE, clouds.crop_points, clouds.crop_colours, clouds.crop_probability, "crop")
+            write_picture(folder / PICTURE_FILE, clouds.crop_points, result.labels, result)
+            if args.report:
+                write_report(folder / REPORT_FILE, trained.scene, clouds.crop_points, clouds.env_points, result,
+                             parameters, folder / PICTURE_FILE)
+            write_count_files(folder, clouds.crop_points, result, parameters)
+
+        out.commit(write)
+    extra = [ENV_FILE, CROP_FILE, PICTURE_FILE] + ([REPORT_FILE] if args.report else [])
+    _finish(result, output_dir, extra, viewer_hint(info, output_dir), out.removed)
     return 0
 
 
@@ -463,7 +365,12 @@ def landing_warning(result: CountingResult, output_dir: Path, scene_path: Path) 
     )
 
 
-def _finish(result: CountingResult, output_dir: Path, extra: list[str], hint: str = "") -> None:
+def _finish(
+    result: CountingResult, output_dir: Path, extra: list[str], hint: str = "", removed: list[Path] = ()
+) -> None:
+    for stale in removed:
+        CONSOLE.print(f"[yellow]warning:[/] removed {stale}, left by a count that was stopped", highlight=False,
+                      soft_wrap=True)
     for note in result.warnings:
         CONSOLE.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
     names = ", ".join([PLY_FILE, CSV_FILE, *extra])
@@ -474,49 +381,18 @@ def _finish(result: CountingResult, output_dir: Path, extra: list[str], hint: st
     CONSOLE.print(f"[bold]Count: {result.count}[/]", highlight=False)
 
 
-def interval_text(result: CountingResult) -> str:
-    """``90 % interval 76-84`` (or that there is none, for an empty count)."""
-    if result.count_interval is None:
-        return "no interval (nothing counted)"
-    lo, hi = result.count_interval
-    return f"{INTERVAL_LEVEL:.0%} interval {lo}-{hi}".replace("%", " %", 1)
-
-
-def interval_line(result: CountingResult) -> str:
-    """The line before ``Count: N``: the interval and the doubtful instances."""
-    doubtful = [inst.id for inst in result.instances if inst.confidence < DOUBTFUL]
-    ids = ", ".join(map(str, doubtful[:12])) + (", ..." if len(doubtful) > 12 else "")
-    which = f" (ids {ids})" if doubtful else ""
-    return (
-        f"{interval_text(result).capitalize()}; {len(doubtful)} of {result.count} instances doubtful"
-        f" (confidence below {DOUBTFUL}){which}"
-    )
-
-
 def main(args: CropCountArgs) -> int:
     """Run the count; returns the exit code (errors are printed as one line each)."""
     try:
         if args.load_config is not None:
             return _count_trained(args)
-        result, parameters, output_dir, crop, env, scene = _count_points_mode(args)
-        extra = []
-        if args.picture:  # before count.json, which is written last
-            output_dir.mkdir(parents=True, exist_ok=True)
-            write_picture(output_dir / PICTURE_FILE, crop, result.labels, result)
-            extra.append(PICTURE_FILE)
-        if args.report:
-            write_report(output_dir / REPORT_FILE, scene, crop, env, result, parameters,
-                         output_dir / PICTURE_FILE if args.picture else None)
-            extra.append(REPORT_FILE)
-        write_outputs(output_dir, crop, result, parameters)
+        return _count_points_mode(args)
     except SceneError as err:
         return _print_errors(err.problems)
     except CountingError as err:
         return _print_errors([f"{args.crop_cloud or args.load_config}: {err}"])
-    except (InputError, ExportError) as err:
+    except (InputError, ExportError, OutputError) as err:
         return _print_errors([str(err)])
-    _finish(result, output_dir, extra)
-    return 0
 
 
 def entrypoint() -> None:

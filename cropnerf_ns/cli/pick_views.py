@@ -15,7 +15,7 @@ from typing import Annotated
 import tyro
 from rich.console import Console
 
-from cropnerf_ns.cli._output import write_text_atomic
+from cropnerf_ns.outputs.atomic import write_text_atomic
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
 from cropnerf_ns.masks.coverage import (
     azimuths_and_elevations,

@@ -4,7 +4,7 @@ The layer between the model and the counting module: :func:`inspect_run` and
 :func:`load_trained` read a ``config.yml`` from any working directory,
 :class:`CloudExporter` (configured by :class:`ExportConfig`) renders the
 clouds, aimed at the plant, in the scene's transforms.json frame. The
-numpy-only parts (:mod:`.config`, :mod:`.frame`, :mod:`.ply`, :mod:`.scene_check`, :mod:`.mask_vote`,
+numpy-only parts (:mod:`.config`, :mod:`.scene_check`, :mod:`.mask_vote`,
 :mod:`.loading` until it loads a run) import no
 torch or nerfstudio; the names that need them are imported on first use.
 """
@@ -17,8 +17,6 @@ _LAZY = {
     "CloudExporter": "clouds", "Clouds": "clouds", "ExportConfig": "config",
     "ExportError": "loading", "RunInfo": "loading", "TrainedModel": "loading", "inspect_run": "loading",
     "load_trained": "loading", "training_folder": "loading",
-    "FrameError": "frame", "SceneFrame": "frame", "fit_scene_frame": "frame",
-    "PlyLayout": "ply", "ply_is_complete": "ply", "ply_layout": "ply", "write_points_ply": "ply",
     "frame_problem": "scene_check",
     "mask_votes": "mask_vote", "voted_crop_probability": "mask_vote",
 }  # fmt: skip

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from cropnerf_ns.data.scene import TRANSFORMS_FILE, Scene, SceneError, load_scene
-from cropnerf_ns.export.frame import FrameError, SceneFrame, fit_scene_frame
+from cropnerf_ns.data.frame import FrameError, SceneFrame, fit_scene_frame
 from cropnerf_ns.export.run_config import UnsafeConfigError, read_run_config
 
 CHECKPOINT_GLOB = "step-*.ckpt"

@@ -2,12 +2,12 @@
 
 :class:`CountOverlay`, a ``ViewerControl`` on
 :class:`~cropnerf_ns.model.model.CropNerfModel`, reads a count folder
-(:func:`~cropnerf_ns.cli.count_folder.read_count`; transforms.json frame) and
+(:func:`~cropnerf_ns.outputs.count_folder.read_count`; transforms.json frame) and
 draws it into the viewer's scene: each point mapped to nerfstudio's normalised
 frame with the dataparser's transform and scale, then times the viewer's
 ``VISER_NERFSTUDIO_SCALE_RATIO``, and each instance's id (those of
 ``instances.csv``) as a label at its centroid, followed by ``?`` for a doubtful
-instance (confidence below :data:`~cropnerf_ns.cli.count_folder.DOUBTFUL`). The
+instance (confidence below :data:`~cropnerf_ns.outputs.count_folder.DOUBTFUL`). The
 panel's status line gives the count, its interval and that legend.
 """
 
@@ -21,8 +21,10 @@ import numpy as np
 
 from nerfstudio.viewer.viewer_elements import ViewerControl
 
-from cropnerf_ns.cli.count_folder import DEFAULT_OUTPUT, DOUBTFUL, CountedInstances, CountError, read_count
-from cropnerf_ns.export.frame import SceneFrame
+from cropnerf_ns.outputs.count_folder import (
+    DEFAULT_OUTPUT, DOUBTFUL, CountedInstances, CountError, interval_text, read_count,
+)
+from cropnerf_ns.data.frame import SceneFrame
 
 POINT_SIZE = 0.1
 """Drawn point size, as a fraction of the median instance diameter (a crop reads as one blob at any scale)."""
@@ -106,7 +108,7 @@ class CountOverlay(ViewerControl):
 
 def count_status(counted: CountedInstances) -> str:
     """``Count: N, 90 % interval lo-hi; k doubtful, ids marked ? (folder)``: the panel's line and legend."""
-    interval = "" if counted.interval is None else f", 90 % interval {counted.interval[0]}-{counted.interval[1]}"
+    interval = "" if counted.interval is None else f", {interval_text(counted.interval, counted.interval_level)}"
     doubtful = int(np.sum(counted.confidences < DOUBTFUL))
     return (
         f"Count: {counted.count}{interval}; {doubtful} doubtful (confidence below {DOUBTFUL}), ids marked ?"

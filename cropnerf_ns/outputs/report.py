@@ -23,12 +23,10 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from cropnerf_ns.cli._output import write_text_atomic
-from cropnerf_ns.cli.count_folder import DOUBTFUL
 from cropnerf_ns.counting import CountingResult
-from cropnerf_ns.counting.confidence import INTERVAL_LEVEL
 from cropnerf_ns.data.cameras import Camera
 from cropnerf_ns.data.scene import Scene, View
+from cropnerf_ns.outputs.count_folder import DOUBTFUL, doubtful_ids, instance_colours, interval_text
 
 REPORT_VIEWS = 6
 """Views shown: those whose masks see the most counted instances."""
@@ -49,13 +47,13 @@ def write_report(
     picture: Path | None = None,
 ) -> None:
     """Write ``report.html`` for ``result`` (a count of ``crop`` with ``env``, in the frame of ``scene``'s
-    transforms.json, with its masked views), atomically; ``picture``: an ``instances.png`` to include."""
+    transforms.json, with its masked views); ``picture``: an ``instances.png`` to include."""
     views = scene.masked_views
     chosen = _chosen_views(result, len(views))
     diameter = float(np.median([i.diameter for i in result.instances])) if result.instances else 0.0
     colours = _colour_table(result)
     panels = [_view_panel(views[j], crop, env, result.labels, colours, diameter, result) for j in chosen]
-    write_text_atomic(path, _page(result, parameters, panels, picture, scene))
+    path.write_text(_page(result, parameters, panels, picture, scene), encoding="utf-8")
 
 
 def _chosen_views(result: CountingResult, num_views: int) -> list[int]:
@@ -68,8 +66,6 @@ def _chosen_views(result: CountingResult, num_views: int) -> list[int]:
 
 def _colour_table(result: CountingResult) -> dict[int, tuple[int, int, int]]:
     """Instance id -> its colour in ``instances.ply`` (uint8 RGB)."""
-    from cropnerf_ns.cli.cropcount import instance_colours  # the writer's colours; cropcount imports this module
-
     ids = np.array([i.id for i in result.instances], dtype=np.int64)
     rgb = (instance_colours(ids) * 255).round().astype(int) if len(ids) else np.zeros((0, 3), int)
     return {int(i): tuple(int(c) for c in col) for i, col in zip(ids, rgb)}
@@ -219,12 +215,8 @@ document.body.dataset.ready="1";
 
 
 def _page(result: CountingResult, parameters: dict, panels: list[str], picture: Path | None, scene: Scene) -> str:
-    doubtful = [i for i in result.instances if i.confidence < DOUBTFUL]
-    if result.count_interval is None:
-        interval = "no interval (nothing counted)"
-    else:
-        lo, hi = result.count_interval
-        interval = f"{INTERVAL_LEVEL * 100:.0f} % interval: {lo} to {hi}"
+    doubtful = doubtful_ids(result)
+    interval = interval_text(result.count_interval)
     rows = "".join(
         f'<tr class="{"doubtful" if i.confidence < DOUBTFUL else ""}"><td>{i.id}</td><td>{i.confidence:.2f}</td>'
         f"<td>{i.views_seen}</td><td>{i.mean_reliability:.2f}</td><td>{i.num_points}</td><td>{i.diameter:.4g}</td></tr>"
