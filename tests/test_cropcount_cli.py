@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 import json
 import shlex
 import shutil
@@ -205,17 +206,32 @@ def test_mask_of_the_wrong_size(scene, tmp_path, capsys):
     assert "frame_004.png" in line and "must match the image size" in line
 
 
-def test_an_empty_cloud_counts_zero_and_noise_is_refused(scene, tmp_path, capsys):
+def test_an_empty_cloud_is_refused_while_masks_show_crops_and_noise_is_refused(scene, tmp_path, capsys):
     empty = write_ply(tmp_path / "empty.ply", np.zeros((0, 3)))
-    assert main(_args(scene, tmp_path / "a", crop=empty)) == 0
-    out = capsys.readouterr().out
-    assert "warning:" in out and "empty" in out and out.strip().splitlines()[-1] == "Count: 0"
-    assert json.loads((tmp_path / "a" / "count.json").read_text())["count"] == 0
+    assert main(_args(scene, tmp_path / "a", crop=empty)) == 1
+    line = _error_line(capsys)
+    assert "empty.ply" in line and "crop cloud is empty while the masks of" in line
+    assert not (tmp_path / "a").exists()
     noise = write_ply(tmp_path / "noise.ply", np.random.default_rng(0).uniform(-0.3, 0.3, (40, 3)))
     assert main(_args(scene, tmp_path / "b", crop=noise)) == 1  # seen by the views, but on no crop mask
     line = _error_line(capsys)
     assert "noise.ply" in line and "crop mask" in line
     assert not (tmp_path / "b").exists()
+
+
+def test_an_environment_cloud_that_is_empty_or_does_not_hold_the_crop_is_refused(scene, tmp_path, capsys):
+    env = np.asarray(o3d.io.read_point_cloud(str(scene / "env.ply")).points)
+    for name, points, expected in (
+        ("empty_env.ply", np.zeros((0, 3)), "environment cloud is empty"),
+        ("apart_env.ply", env + [0.0, 0.0, 0.08], "lie on the environment cloud"),
+        ("far_env.ply", env * 0.2 + 3.0, "lie on the environment cloud"),
+    ):
+        path = write_ply(tmp_path / name, points)
+        args = replace(_args(scene, tmp_path / "out"), env_cloud=path)
+        assert main(args) == 1
+        line = _error_line(capsys)
+        assert name in line and expected in line and "same reconstruction" in line
+    assert not (tmp_path / "out").exists()
 
 
 def test_console_script_exit_code_and_final_line(scene, tmp_path):

@@ -50,7 +50,9 @@ from cropnerf_ns.data.ply import ply_is_complete, ply_layout
 from cropnerf_ns.data.scene import Scene, SceneError, load_scene
 from cropnerf_ns.export.config import ExportConfig
 from cropnerf_ns.export.loading import ExportError, RunInfo, TrainedModel, inspect_run, load_trained, training_folder
-from cropnerf_ns.export.scene_check import frame_problem
+from cropnerf_ns.export.scene_check import (
+    alignment_problem, crop_alignment, empty_crop_problem, environment_problem, frame_problem,
+)
 from cropnerf_ns.outputs.atomic import FolderReplacement, OutputError
 from cropnerf_ns.outputs.count_folder import (
     COUNT_FILE, COUNT_FILES, CROP_FILE, CSV_FILE, DEFAULT_OUTPUT, ENV_FILE, PICTURE_FILE, PLY_FILE, REPORT_FILE,
@@ -210,12 +212,17 @@ def _count_points_mode(args: CropCountArgs) -> int:
         scene = load_scene(args.data)
         crop = read_cloud(args.crop_cloud, "crop cloud")
         env = read_cloud(args.env_cloud, "environment cloud")
-        problem = frame_problem(scene, crop)
-        if problem:
-            raise InputError(f"{args.crop_cloud}: {problem}")
+        for path, problem in (
+            (args.crop_cloud, empty_crop_problem(scene, crop) or frame_problem(scene, crop)),
+            (args.env_cloud, environment_problem(crop, env)
+             or frame_problem(scene, env, "environment cloud", masks=False)),
+        ):
+            if problem:
+                raise InputError(f"{path}: {problem}")
         out.reserve(estimated_bytes(len(crop), len(env)))
         with _progress() as progress:
             result, scale = count_scene_points(scene, crop, env, args.counting, progress)
+        result = _with_alignment(result, scene, crop)
         parameters = {
             **_count_parameters(args, result, scale, scene),
             "data": str(args.data),
@@ -235,6 +242,13 @@ def _count_points_mode(args: CropCountArgs) -> int:
         out.commit(write)
     _finish(result, args.output_dir, extra, removed=out.removed)
     return 0
+
+
+def _with_alignment(result: CountingResult, scene: Scene, crop: np.ndarray) -> CountingResult:
+    """``result`` with a warning when the crop cloud looks shifted off the masks (measured at the kept size)."""
+    diameter = result.instance_diameter or 0.0
+    note = alignment_problem(crop_alignment(scene, crop, diameter), diameter) if result.count else None
+    return replace(result, warnings=(*result.warnings, note)) if note else result
 
 
 def _count_parameters(args: CropCountArgs, result: CountingResult, scale: float, scene: Scene) -> dict:
@@ -295,6 +309,7 @@ def _count_trained(args: CropCountArgs) -> int:
         }
         notes = (few_masks_warning(trained.scene), landing_warning(result, output_dir, info.scene_path))
         result = replace(result, warnings=(*result.warnings, *(note for note in notes if note)))
+        result = _with_alignment(result, trained.scene, clouds.crop_points)
 
         def write(folder: Path) -> None:
             write_cloud(folder / ENV_FILE, clouds.env_points, clouds.env_colours, clouds.env_crop_probability,
