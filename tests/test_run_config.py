@@ -84,3 +84,17 @@ def test_a_missing_config_is_refused_before_nerfstudio_loads(tmp_path: Path) -> 
     message, loaded = result.stdout.strip().splitlines()
     assert "config.yml: not found; give the config.yml of a run" in message
     assert loaded == "False False"
+
+
+def test_ns_cropcount_refuses_a_missing_config_before_the_counts_imports(tmp_path: Path) -> None:
+    missing = tmp_path / "outputs" / "none" / "config.yml"
+    probe = (
+        "import sys\nfrom cropnerf_ns.cli.entry import cropcount\n"
+        f"sys.argv = ['ns-cropcount', '--load-config={missing}']\n"
+        "try:\n    cropcount()\nexcept SystemExit as done:\n"
+        "    print(done.code, [m for m in ('sklearn', 'open3d', 'torch', 'nerfstudio') if m in sys.modules])\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    lines = result.stdout.strip().splitlines()
+    assert lines == [f"error: {missing}: not found; give the config.yml of a run"
+                     " (outputs/<scene>/<method>/<time>/config.yml)", "1 []"], result.stdout + result.stderr

@@ -26,7 +26,7 @@ import yaml
 
 from cropnerf_ns.data.scene import TRANSFORMS_FILE, Scene, SceneError, load_scene
 from cropnerf_ns.data.frame import FrameError, SceneFrame, fit_scene_frame
-from cropnerf_ns.export.run_config import UnsafeConfigError, read_run_config
+from cropnerf_ns.export.run_config import UnsafeConfigError, missing_config, read_run_config
 
 CHECKPOINT_GLOB = "step-*.ckpt"
 DATAPARSER_TRANSFORMS = "dataparser_transforms.json"
@@ -70,8 +70,9 @@ def inspect_run(config_path: Path, data: Optional[Path] = None) -> RunInfo:
     """Read ``config.yml`` (building nothing but nerfstudio's config values, :func:`read_run_config`) and resolve
     its checkpoint and scene; :class:`ExportError` if unusable."""
     config_path = Path(config_path).absolute()
-    if not config_path.is_file():
-        raise ExportError(f"{config_path}: not found; give the config.yml of a run (outputs/<scene>/<method>/<time>/config.yml)")
+    missing = missing_config(config_path)
+    if missing:
+        raise ExportError(missing)
     from nerfstudio.engine.trainer import TrainerConfig
 
     from cropnerf_ns.model.model import CropNerfModelConfig

@@ -119,3 +119,11 @@ def read_run_config(path: Path) -> object:
     ``UnicodeDecodeError`` for a file that is not YAML text.
     """
     return yaml.load(Path(path).read_text(), Loader=RunConfigLoader)
+
+
+def missing_config(path: Path) -> str | None:
+    """The one-line error for a ``config.yml`` path that is not a file, or None."""
+    path = Path(path).absolute()
+    if path.is_file():
+        return None
+    return f"{path}: not found; give the config.yml of a run (outputs/<scene>/<method>/<time>/config.yml)"
