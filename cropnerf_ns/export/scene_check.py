@@ -71,8 +71,9 @@ def frame_problem(scene: Scene, points: np.ndarray, what: str = "crop cloud", ma
     return (
         f"the {what} falls outside every view's crops of {scene.root} ({1 - seen:.0%} of its points are outside"
         f" every view, and only {on_mask:.0%} of the rest land on a crop mask); it is probably in nerfstudio's normalised frame"
-        " (scaled and shifted by dataparser_transforms.json) instead of the transforms.json frame:"
-        " transform it back, or count the trained model with ns-cropcount --load-config"
+        " (scaled and shifted by dataparser_transforms.json) instead of the transforms.json frame, or from another"
+        " reconstruction than the poses: transform it to the transforms.json frame, or count the trained model with"
+        " ns-cropcount --load-config"
     )
 
 
