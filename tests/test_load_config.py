@@ -113,8 +113,9 @@ def test_points_mode_on_the_written_clouds_gives_the_same_count(counted, trained
 @ONE_COUNT
 def test_the_viewer_draws_the_count_on_the_plant(counted, trained_cotton, tmp_path, monkeypatch) -> None:
     """nerfstudio's viewer, built on the trained pipeline, draws the count of ``<run folder>/cropcount`` (or of the
-    panel's folder) with the model's controls: the instances' points and one label per instance, placed where the
-    export's own fit of the model's cameras maps the transforms.json frame (an independent route to the frame)."""
+    panel's folder) for each browser that connects and on each edit of the model's controls: the instances' points
+    and one label per instance, placed where the export's own fit of the model's cameras maps the transforms.json
+    frame (an independent route to the frame)."""
     from nerfstudio.configs.base_config import ViewerConfig
     from nerfstudio.viewer.viewer import Viewer
 
@@ -125,6 +126,14 @@ def test_the_viewer_draws_the_count_on_the_plant(counted, trained_cotton, tmp_pa
     viewer = Viewer(ViewerConfig(websocket_host="127.0.0.1"), log_filename=run / "viewer_log_filename.txt",
                     datapath=trained_cotton.scene, pipeline=trained.pipeline)
     try:
+        assert model.count_status.value == ""  # nothing is drawn before a browser connects
+        connect = [cb for cb in viewer.viser_server._client_connect_cb if getattr(cb, "__self__", None) is
+                   model.count_status]
+        assert len(connect) == 1
+        connect[0](None)  # what viser runs once a browser has connected (its first camera message)
+        deadline = time.monotonic() + 30
+        while not model.count_status.value and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert model.count_status.value.startswith(f"error: {run / 'cropcount' / 'count.json'}: no count there; run")
         drawn: dict[str, list] = {"clouds": [], "labels": []}
         scene = viewer.viser_server.scene

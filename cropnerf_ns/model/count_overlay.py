@@ -1,14 +1,15 @@
 """The counted instances in nerfstudio's viewer: a count folder of ``ns-cropcount`` drawn over the scene.
 
-:class:`CountOverlay`, a ``ViewerControl`` on
-:class:`~cropnerf_ns.model.model.CropNerfModel`, reads a count folder
+:class:`CountOverlay`, driven by a ``ViewerControl`` of
+:class:`~cropnerf_ns.model.model.CropNerfModel` (GARField's way), reads a count folder
 (:func:`~cropnerf_ns.outputs.count_folder.read_count`; transforms.json frame) and
 draws it into the viewer's scene: each point mapped to nerfstudio's normalised
 frame with the dataparser's transform and scale, then times the viewer's
 ``VISER_NERFSTUDIO_SCALE_RATIO``, and each instance's id (those of
 ``instances.csv``) as a label at its centroid, followed by ``?`` for a doubtful
 instance (confidence below :data:`~cropnerf_ns.outputs.count_folder.DOUBTFUL`). The
-panel's status line gives the count, its interval and that legend.
+panel's status line (:class:`CountStatus`) gives the count, its interval and that legend; once the viewer has
+installed it, the count is drawn for every browser that connects.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any, Callable, List, Optional
 
 import numpy as np
 
-from nerfstudio.viewer.viewer_elements import ViewerControl
+from nerfstudio.viewer.viewer_elements import ViewerControl, ViewerText
 
 from cropnerf_ns.outputs.count_folder import (
     DEFAULT_OUTPUT, DOUBTFUL, CountedInstances, CountError, interval_text, read_count,
@@ -32,63 +33,72 @@ NODE = "/cropcount"
 """Scene-tree node under which the instances are drawn (the viewer's scene tree can hide it)."""
 
 
-class CountOverlay(ViewerControl):
-    """Draws a count's instances into the viewer that loads the model; inert until a viewer sets it up."""
+class CountOverlay:
+    """Draws a count's instances into the viewer that shows the model; inert until a viewer has set up ``control``."""
 
-    def __init__(self, on_setup: Callable[[], None] = lambda: None) -> None:
-        self.on_setup = on_setup
-        """Called once the viewer has set the overlay up (the model draws the run's count then)."""
-        self.frame: Optional[SceneFrame] = None
-        """transforms.json frame -> the model's normalised frame, from the viewer's dataparser outputs."""
-        self.run_folder: Optional[Path] = None
-        """The run folder the viewer was started for (where it writes its log)."""
-        self.viewer_scale = 1.0
-        """Viewer units per model unit (nerfstudio's ``VISER_NERFSTUDIO_SCALE_RATIO``)."""
+    def __init__(self, control: ViewerControl) -> None:
+        self.control = control
+        """The model's ``ViewerControl``; the viewer that loads the model sets it up."""
         self.shown: Optional[CountedInstances] = None
         """The count drawn now, or None."""
         self._handles: List[Any] = []
         self._lock = threading.Lock()  # the viewer runs each control's callback in a thread of its own
 
-    def _setup(self, viewer: Any) -> None:
-        from nerfstudio.viewer.viewer import VISER_NERFSTUDIO_SCALE_RATIO  # loaded: its viewer calls this
+    @property
+    def ready(self) -> bool:
+        """Whether a viewer has set up the control (before that there is nothing to draw into)."""
+        return hasattr(self.control, "viser_server")
 
-        super()._setup(viewer)
-        self.viewer_scale = VISER_NERFSTUDIO_SCALE_RATIO
-        outputs = viewer.pipeline.datamanager.train_dataparser_outputs
+    @property
+    def frame(self) -> SceneFrame:
+        """transforms.json frame -> the model's normalised frame, from the viewer's dataparser outputs."""
+        # nerfstudio hands a model neither its dataparser's transform nor its run folder; the Viewer that set up
+        # the ViewerControl (its ``viewer``) holds both, as the pipeline's dataparser outputs and its log file.
+        outputs = self.control.viewer.pipeline.datamanager.train_dataparser_outputs
         transform = outputs.dataparser_transform.detach().cpu().numpy()
-        self.frame = SceneFrame.from_dataparser(transform, float(outputs.dataparser_scale))
-        self.run_folder = Path(viewer.log_filename).parent
-        self.on_setup()
+        return SceneFrame.from_dataparser(transform, float(outputs.dataparser_scale))
 
-    def to_viewer(self, points: np.ndarray) -> np.ndarray:
+    @property
+    def run_folder(self) -> Path:
+        """The run folder the viewer was started for (where it writes its log)."""
+        return Path(self.control.viewer.log_filename).parent
+
+    @property
+    def viewer_scale(self) -> float:
+        """Viewer units per model unit (nerfstudio's ``VISER_NERFSTUDIO_SCALE_RATIO``)."""
+        from nerfstudio.viewer.viewer import VISER_NERFSTUDIO_SCALE_RATIO  # loaded: a viewer set the control up
+
+        return VISER_NERFSTUDIO_SCALE_RATIO
+
+    def to_viewer(self, frame: SceneFrame, points: np.ndarray) -> np.ndarray:
         """(N, 3) transforms.json points in the viewer's scene coordinates."""
-        return self.frame.to_model(points) * self.viewer_scale
+        return frame.to_model(points) * self.viewer_scale
 
     def show(self, folder: Optional[Path] = None) -> str:
         """Draw the count in ``folder`` (default ``<run folder>/cropcount``), replacing what was drawn; returns a
         one-line status for the panel (:func:`count_status`, or the ``error:`` that says what to do). Only once a
         viewer has set the overlay up."""
-        assert self.frame is not None and self.run_folder is not None, "no viewer has set up this overlay"
+        assert self.ready, "no viewer has set up this overlay"
         folder = self.run_folder / DEFAULT_OUTPUT if folder is None else folder
         try:
             counted = read_count(folder)
         except CountError as err:
             self.hide()
             return f"error: {err}"
-        scene = self.viser_server.scene
+        frame, scene = self.frame, self.control.viser_server.scene
         diameter = float(np.median(counted.diameters)) if len(counted.diameters) else 0.0
         with self._lock:
             self._remove()
             if len(counted.points):
                 self._handles.append(
                     scene.add_point_cloud(
-                        f"{NODE}/instances", points=self.to_viewer(counted.points).astype(np.float32),
-                        colors=counted.colours, point_size=POINT_SIZE * diameter * self.frame.scale * self.viewer_scale,
+                        f"{NODE}/instances", points=self.to_viewer(frame, counted.points).astype(np.float32),
+                        colors=counted.colours, point_size=POINT_SIZE * diameter * frame.scale * self.viewer_scale,
                         point_shape="circle",
                     )
                 )
             marks = ["?" if c < DOUBTFUL else "" for c in counted.confidences]
-            for instance_id, mark, position in zip(counted.ids, marks, self.to_viewer(counted.centroids)):
+            for instance_id, mark, position in zip(counted.ids, marks, self.to_viewer(frame, counted.centroids)):
                 self._handles.append(
                     scene.add_label(f"{NODE}/ids/{instance_id}", f"{instance_id}{mark}", position=position)
                 )
@@ -104,6 +114,24 @@ class CountOverlay(ViewerControl):
         for handle in self._handles:
             handle.remove()
         self._handles, self.shown = [], None
+
+
+class CountStatus(ViewerText):
+    """The panel's count line (read-only); once the viewer installs it, ``on_connect`` runs for every browser that
+    connects (the model draws the count then, so a browser opened after a new count shows that one)."""
+
+    def __init__(self, name: str, on_connect: Callable[[], None]) -> None:
+        super().__init__(name, "", disabled=True)
+        self.on_connect = on_connect
+
+    def install(self, viser_server: Any) -> None:
+        super().install(viser_server)
+        viser_server.on_client_connect(self.client_connected)
+
+    def client_connected(self, _client: Any) -> None:
+        """viser's connect callback: runs ``on_connect`` in a thread of its own (viser holds its client lock here),
+        as the viewer runs every control's callback."""
+        threading.Thread(target=self.on_connect, daemon=True).start()
 
 
 def count_status(counted: CountedInstances) -> str:

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.data.scene_box import SceneBox
 from nerfstudio.field_components.encodings import HashEncoding
 from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.field_components.mlp import MLP
@@ -122,6 +123,17 @@ class CropField(NerfactoField):
         probability, self._crop_probability = self._crop_probability, None
         return probability
 
+    def grid_positions(self, ray_samples: RaySamples) -> Tensor:
+        """The samples' positions in [0, 1]^3 as :meth:`NerfactoField.get_density` feeds them to the density grid
+        (contracted, or normalised to the scene box; a position outside the cube becomes 0)."""
+        positions = ray_samples.frustums.get_positions()
+        if self.spatial_distortion is not None:
+            positions = (self.spatial_distortion(positions) + 2.0) / 4.0
+        else:
+            positions = SceneBox.get_normalized_positions(positions, self.aabb)
+        inside = ((positions > 0.0) & (positions < 1.0)).all(dim=-1)
+        return positions * inside[..., None]
+
     def get_outputs(
         self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
     ) -> Dict[FieldHeadNames, Tensor]:
@@ -129,7 +141,7 @@ class CropField(NerfactoField):
         assert density_embedding is not None
         feature = density_embedding.detach().view(-1, self.geo_feat_dim)
         if self.crop_encoding is not None:
-            positions = self._sample_locations.detach().view(-1, 3)  # in [0, 1], as the density grid reads them
+            positions = self.grid_positions(ray_samples).detach().view(-1, 3)
             feature = torch.cat([feature, self.crop_encoding(positions).to(feature)], dim=-1)
         rgb = outputs[FieldHeadNames.RGB]
         outputs[CROP_LOGIT] = self.mlp_crop(feature).view(*rgb.shape[:-1], 1).to(rgb)

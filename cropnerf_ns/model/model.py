@@ -16,7 +16,6 @@ disk, and ``implementation="auto"`` picks tiny-cuda-nn only where it can run.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,16 +25,16 @@ import torch
 from torch import Tensor
 
 from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
-from nerfstudio.models import nerfacto
+from nerfstudio.field_components.spatial_distortions import SceneContraction
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 from nerfstudio.utils import colormaps
 from nerfstudio.utils.external import TCNN_EXISTS
 from nerfstudio.utils.rich_utils import CONSOLE
-from nerfstudio.viewer.viewer_elements import ViewerCheckbox, ViewerText
+from nerfstudio.viewer.viewer_elements import ViewerCheckbox, ViewerControl, ViewerText
 
 from cropnerf_ns.data.dataset import UNKNOWN
 from cropnerf_ns.data.sampler import RAY_WEIGHT
-from cropnerf_ns.model.count_overlay import CountOverlay
+from cropnerf_ns.model.count_overlay import CountOverlay, CountStatus
 from cropnerf_ns.model.field import CropField, DensityShaping
 
 _EPS = 1e-6
@@ -115,6 +114,8 @@ def lpips_from_disk_only() -> Iterator[bool]:
     import torchmetrics.image.lpip
 
     CONSOLE.print(f"LPIPS skipped: its AlexNet weights are not on disk ({weights}); PSNR and SSIM are kept.")
+    # Nerfacto's populate_modules builds torchmetrics' LPIPS by name, with no setting to leave it out: nerfstudio
+    # offers no public way to skip its download, so torchmetrics' class is swapped while the model is built.
     with _replaced(torchmetrics.image.lpip, "LearnedPerceptualImagePatchSimilarity", lambda **_: _no_lpips):
         yield False
 
@@ -136,40 +137,56 @@ class CropNerfModel(NerfactoModel):
     config: CropNerfModelConfig
 
     def populate_modules(self) -> None:
-        """Build Nerfacto's modules with :class:`CropField` as its field.
-
-        Nerfacto's ``populate_modules`` constructs ``NerfactoField`` and LPIPS
-        by name; both names are swapped only while it runs, so every Nerfacto
-        argument reaches the field unchanged and no download is attempted.
-        """
+        """Build Nerfacto's modules, then its field again as :class:`CropField` (Nerfacto's arguments plus the
+        crop head's), GARField's pattern; LPIPS only if its weights are on disk."""
         self.config = dataclasses.replace(self.config, implementation=resolve_implementation(self.config.implementation))
-        crop_field = functools.partial(
-            CropField,
-            crop_hidden_dim=self.config.crop_hidden_dim,
-            crop_num_hidden_layers=self.config.crop_num_hidden_layers,
-            crop_num_levels=self.config.crop_num_levels,
-            crop_max_res=self.config.crop_max_res,
-            crop_log2_hashmap_size=self.config.crop_log2_hashmap_size,
-            crop_shapes_density=self.config.crop_shapes_density,
-            crop_density_gradient=self.config.crop_density_gradient,
-        )
-        with _replaced(nerfacto, "NerfactoField", crop_field), lpips_from_disk_only() as self.has_lpips:
+        with lpips_from_disk_only() as self.has_lpips:
             super().populate_modules()
+        config = self.config
+        self.field = CropField(
+            self.scene_box.aabb,
+            hidden_dim=config.hidden_dim,
+            num_levels=config.num_levels,
+            max_res=config.max_res,
+            base_res=config.base_res,
+            features_per_level=config.features_per_level,
+            log2_hashmap_size=config.log2_hashmap_size,
+            hidden_dim_color=config.hidden_dim_color,
+            hidden_dim_transient=config.hidden_dim_transient,
+            spatial_distortion=None if config.disable_scene_contraction else SceneContraction(order=float("inf")),
+            num_images=self.num_train_data,
+            use_pred_normals=config.predict_normals,
+            use_average_appearance_embedding=config.use_average_appearance_embedding,
+            appearance_embedding_dim=config.appearance_embed_dim if config.use_appearance_embedding else 0,
+            average_init_density=config.average_init_density,
+            implementation=config.implementation,
+            crop_hidden_dim=config.crop_hidden_dim,
+            crop_num_hidden_layers=config.crop_num_hidden_layers,
+            crop_num_levels=config.crop_num_levels,
+            crop_max_res=config.crop_max_res,
+            crop_log2_hashmap_size=config.crop_log2_hashmap_size,
+            crop_shapes_density=config.crop_shapes_density,
+            crop_density_gradient=config.crop_density_gradient,
+        )
         # LPIPS is a fixed pretrained network: keep it out of checkpoints, so that a checkpoint
         # loads whether or not the weights are on the machine that reads it.
         self._register_state_dict_hook(_drop_lpips_keys)
         self.register_load_state_dict_post_hook(_forget_missing_lpips_keys)
         # The viewer's controls (GARField's way: found on the model by the viewer, inert without one).
-        self.count_overlay = CountOverlay(on_setup=self._show_count)
+        self.viewer_control = ViewerControl()
+        self.count_overlay = CountOverlay(self.viewer_control)
         self.count_folder = ViewerText(
             "Count folder", "", cb_hook=lambda _: self._show_count(),
             hint="ns-cropcount's --output-dir; empty: <run folder>/cropcount, where --load-config writes",
         )
         self.count_shown = ViewerCheckbox("Show the counted instances", True, cb_hook=lambda _: self._show_count())
-        self.count_status = ViewerText("Count", "", disabled=True)
+        self.count_status = CountStatus("Count", on_connect=self._show_count)
 
     def _show_count(self) -> None:
-        """Draw the count of the panel's folder (empty: the run's), or none while the box is unticked."""
+        """Draw the count of the panel's folder (empty: the run's), or none while the box is unticked; nothing
+        before a viewer has set up the model's control."""
+        if not self.count_overlay.ready:
+            return
         if not self.count_shown.value:
             self.count_overlay.hide()
             self.count_status.value = "hidden"

@@ -27,6 +27,8 @@ _HOST_FLAGS = ("--viewer.websocket-host", "--viewer.websocket_host")
 
 def host_on_command_line() -> bool:
     """Whether this process's command line sets the viewer host."""
+    # nerfstudio gives a config no public way to tell nerfstudio's default host from the same host named on the
+    # command line (ns-viewer parses its own ViewerConfig), so the command line is read here.
     return any(arg.split("=", 1)[0] in _HOST_FLAGS for arg in sys.argv[1:])
 
 
