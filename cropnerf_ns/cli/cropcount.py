@@ -64,23 +64,16 @@ if TYPE_CHECKING:
 
 CONSOLE = Console(stderr=False)
 MIN_MASKED_SHARE = 0.25
-"""``--load-config`` warns when fewer than this share of the views have masks: the fewest measured to count well from
-a trained CPU model. Masks on 15 of the 60 views of the generated default cotton plant (moderate masks) counted 22 of
-20 bolls, centroid F1 0.95 (2026-12-22, the export that lets the crop field add only what touches a voted crop;
-before it, 104 of 20). Fewer were measured only with that earlier export: 5 / 10 / 20 of 147 views counted 16 / 26
-/ 19 of 20 bolls and 108 / 98 / 29 of 20 apples (``benchmarks/results/sparse_masks_nerf.md``). Above it training can
-still fail: with masks on 20 of the 60 views of an independent render of a cotton plant one training never formed the
-plant (the export then stops with one line; ``benchmarks/results/sparse_masks_export.md``). The warning changes no
-count; points mode needs fewer masks (``benchmarks/results/sparse_masks.md``)."""
+"""``--load-config`` warns when fewer than this share of the views have masks: the fewest that counted well from a
+trained CPU model, and training can still fail above it (``benchmarks/results/sparse_masks_nerf.md`` and
+``sparse_masks_export.md``). The warning changes no count; points mode needs fewer masks
+(``benchmarks/results/sparse_masks.md``)."""
 LANDING_WARNING_SHARE = 0.8
 """``--load-config`` warns when the partition's size check kept a diameter below this share of the first one (the
-masks' estimate, or ``--instance-diameter``): on NeRF clouds every such landing measured cut crops in pieces
-(cotton-30-small: the estimate 0.042 counted 27 of 30, the landing at 0.026 counted 55;
-``benchmarks/results/nerf_accuracy.md``), while points-mode clouds land correctly from a size too large. Landings
-now stop at the masks' estimate over ``1 + size_tolerance`` (0.83 of it,
-:func:`cropnerf_ns.counting.size.bounded_landing`), so from the estimate only a probe that was kept goes below this
-share. The warning changes no count."""
-
+masks' estimate, or ``--instance-diameter``): on NeRF clouds such landings have cut crops in pieces
+(``benchmarks/results/nerf_accuracy.md``), while points-mode clouds land correctly from a size too large. Landings
+stop at the masks' estimate over ``1 + size_tolerance`` (:func:`cropnerf_ns.counting.size.bounded_landing`), so
+from the estimate only a probe that was kept goes below this share. The warning changes no count."""
 
 OUTPUT_FIX = "give --output-dir a new or empty folder you can write, or a count folder to replace"
 
@@ -104,8 +97,8 @@ class CropCountArgs:
     output_dir: Optional[Path] = None
     """Folder for the outputs (created if needed); --load-config default: <run folder>/cropcount."""
     picture: bool = False
-    """Points mode: also write instances.png (the instances from three viewpoints; matplotlib takes about 3 s, 18 s
-    for 300k points). --load-config always writes it."""
+    """Points mode: also write instances.png (the instances from three viewpoints; seconds, longer for large
+    clouds). --load-config always writes it."""
     report: bool = True
     """Write report.html: the count, its interval, and photos with every counted instance outlined and numbered
     beside the view's mask (--no-report to skip; a few seconds)."""
@@ -332,9 +325,8 @@ def few_masks_warning(scene: Scene) -> str | None:
     if masked >= wanted:
         return None
     return (
-        f"{scene.root}: only {masked} of {total} views have masks; from a trained model, counts were measured with"
-        f" a quarter of the views masked (15 of 60 views of a generated cotton plant: 22 of 20 bolls) and were up"
-        f" to five times the truth with 5 to 20 of 147 (an earlier export): label {wanted - masked} more with"
+        f"{scene.root}: only {masked} of {total} views have masks; a trained model counts well with masks on a"
+        f" quarter of the views and may count far too many with fewer: label {wanted - masked} more with"
         f" `cropnerf-pick-views {scene.root} -n {wanted - masked} --extend`"
     )
 

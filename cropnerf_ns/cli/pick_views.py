@@ -46,8 +46,7 @@ def main(
 
     Args:
         scene: The scene folder (or its transforms.json).
-        n: How many views to pick: counting a trained model wants about a quarter of the views masked (15 of 60
-            counted a generated cotton plant 22 of 20; fewer are not yet measured with the current export), points
+        n: How many views to pick: counting a trained model wants about a quarter of the views masked, points
             mode 15 to 30 of 150 (the paper).
         extend: Keep the views that already have a mask and pick N more, spread around them.
         output: Also write the list (one path per line, relative to SCENE) to this file.

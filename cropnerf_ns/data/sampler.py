@@ -2,7 +2,7 @@
 
 Cotton bolls cover about 1-2% of a view: a uniform batch of 512 rays holds
 about 8 crop rays, too few for the crop head to learn within a CPU-sized run
-(held-out crop IoU 0.01 with uniform rays). This sampler draws a fixed share
+(``benchmarks/results/crop_iou.md``). This sampler draws a fixed share
 of each batch (``crop_fraction``) uniformly from the *crop region*: the masked
 crop pixels dilated by ``crop_dilation``, so the region holds crop and a ring
 of the leaves, stems and background next to it (on cotton scenes about 30%
@@ -16,7 +16,7 @@ should not pay for this: each ray carries an importance weight
 (:data:`RAY_WEIGHT`, uniform over sampled probability), with which
 :class:`~cropnerf_ns.model.model.CropNerfModel` weights its colour loss, so
 colour and density are fitted as under uniform sampling (without the weights
-the sampler cost about 1 dB of held-out PSNR on the default cotton scene).
+the sampler costs held-out PSNR).
 
 Every draw comes from the sampler's own seeded generator, so a run's rays are
 the same each time (nerfstudio's sampler uses the unseeded global generator of

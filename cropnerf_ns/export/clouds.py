@@ -45,25 +45,10 @@ The crop cloud comes from one of three sources (``crop_source``):
   added to the environment cloud.
 
 Why ``"masks"``: the votes need the geometry only, so the crop cloud does not
-inherit a crop head that has learnt less than the density. Measured with the
-CPU preset (1000 iterations; ``benchmarks/results/nerf_accuracy.md`` for the masks),
-at the counting code of 2026-12-17 (with that of 2026-12-21 the masks count three
-trainings of ``rgb_cotton_42_moderate`` 22, 22 and 23 of 23, F1 0.98, 0.93, 0.96):
-
-- blender-dev ``rgb_cotton_42_moderate`` (23 bolls, held-out crop IoU of the
-  field 0.41): masks 21 of 23, centroid F1 0.95; surface 21 of 23, F1 0.91
-  (with the earlier preset, field IoU 0.27: masks F1 0.86, surface F1 0.67);
-- ``nerf_accuracy.py``'s apple plant (12 apples): masks 15, F1 0.89; surface
-  14, F1 0.92;
-- default cotton scene (500 iterations, IoU 0.81): both 20 of 20, F1 1.00.
-
-Volume sampling was measured before the crop loss could shape the density
-(default cotton scene, 2000 iterations): with the head on the geometric
-feature only, no crop point at all (count 0, three times the export time,
-345 s against 117 s); with the head's own grid 240 points, 1% of them within
-5 mm of a boll (count 4 of 20). Its density bar (the opacity of one grid
-cell) has no scale-free value: the field's density peaks just in front of
-the true surfaces, so the grid keeps mostly other surfaces.
+inherit a crop head that has learnt less than the density. Volume sampling
+has no scale-free density bar: the field's density peaks just in front of the
+true surfaces, so its grid keeps mostly other surfaces. The sources compared:
+``benchmarks/results/nerf_accuracy.md``.
 
 All lengths are scale-free (the box from the data, the grid cell from the
 point budget) and every output is in the transforms.json frame of the scene.

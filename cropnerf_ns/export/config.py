@@ -2,7 +2,7 @@
 
 Kept free of torch and nerfstudio, like the counting module: ``ns-cropcount``
 parses these options in points mode too, where no model is loaded, and
-importing torch and nerfstudio there took 3.3 of its 6 s of start-up. The
+importing torch and nerfstudio there would take over half of its start-up. The
 exporter, :class:`cropnerf_ns.export.clouds.CloudExporter`, is imported by
 :meth:`ExportConfig.setup`.
 """
@@ -47,9 +47,8 @@ class ExportConfig:
     vote_support: float = 2.0
     """``crop_source="masks"``: a point fewer than ``vote_min_views`` masked views see is crop by the crop field only
     within this many point spacings of a point the votes call crop (the field, learnt from the masked views,
-    takes leaves for crops where none looks; votes alone leave the crops' unseen sides out). Masks on 15 of 60 views
-    of the default cotton plant: 22 of 20 bolls, against 104 with the field alone there and 94 with the votes alone;
-    4 spacings 24 (``benchmarks/results/sparse_masks_export.md``)."""
+    takes leaves for crops where none looks; votes alone leave the crops' unseen sides out;
+    ``benchmarks/results/sparse_masks_export.md``)."""
     vote_footprint: float = 1.25
     """Radius of each point's disk in the vote's z-buffers, in point spacings (fills the holes between points)."""
     vote_depth_tolerance: float = 2.0

@@ -80,9 +80,9 @@ def voted_crop_probability(
     it, its field probability if a point voted crop (share above ``threshold``) lies within ``support`` point
     spacings of it, else 0 (N,).
 
-    The field learns from the masked views only; away from them it takes leaves for crops (with masks on 15 of
-    60 views, 580 of the 1,119 points it alone called crop lay off every boll; with them the count was 104 of
-    20 bolls). Next to a voted crop it completes the crop's unseen side (votes alone: 94, the bolls in pieces).
+    The field learns from the masked views only; away from them it takes leaves for crops. Next to a voted crop
+    it completes the crop's unseen side, which the votes alone leave out (the bolls then come in pieces;
+    ``benchmarks/results/sparse_masks_export.md``).
     """
     share = crop / np.maximum(seen, 1)
     voted = seen >= min_views

@@ -12,9 +12,8 @@ the masks of many views carve the crops and clear what stands in front of
 them. Background pixels train only the head: with their loss on the density
 too, a background ray could also be satisfied by fog in front of a crop. The
 density gradient is scaled down (``crop_density_gradient``) so that the
-colour loss still leads. Bolls cover 1-2 % of a view, and from colour alone
-the CPU preset never formed them (held-out crop IoU 0.10 on blender-dev
-``rgb_cotton_42_moderate``, 0.41 shaped; ``benchmarks/results/crop_iou.md``).
+colour loss still leads. Small crops (cotton bolls cover 1-2 % of a view) may
+never form from colour alone (``benchmarks/results/crop_iou.md``).
 """
 
 from __future__ import annotations

@@ -63,20 +63,17 @@ class CropNerfModelConfig(NerfactoModelConfig):
     """Whose crop loss reaches the density through the rendering weights: "crop" pixels only (their rays must
     end on crop, so the masks of many views carve the crops and clear what stands in front of them), "all"
     pixels (background rays too, which also lets them hide a crop behind fog), or "off" (FruitNeRF: colour
-    alone shapes the density; the CPU preset then never formed the bolls, held-out crop IoU 0.10 on
-    blender-dev ``rgb_cotton_42_moderate``). Measured in ``benchmarks/results/crop_iou.md``."""
+    alone shapes the density, and small crops may never form; ``benchmarks/results/crop_iou.md``)."""
     crop_density_gradient: float = 0.02
-    """Scale of the crop loss's gradient into the density, relative to its gradient into the crop head. At 1
-    the crop loss outweighs the colour loss and costs 1-2.5 dB of PSNR; at 0.02 it still forms the crops
-    (held-out IoU 0.41 against 0.10 off) for 0.1 dB."""
+    """Scale of the crop loss's gradient into the density, relative to its gradient into the crop head: small
+    enough that the colour loss still leads, large enough to form the crops (``benchmarks/results/crop_iou.md``)."""
     crop_density_warmup: int = 0
-    """Iterations the colour loss shapes the density alone before ``crop_shapes_density`` starts (none is
-    needed at the default gradient: 0.41 with 0 or 250 on ``rgb_cotton_42_moderate``)."""
+    """Iterations the colour loss shapes the density alone before ``crop_shapes_density`` starts (the default
+    gradient needs none)."""
     importance_weighted_rgb: bool = True
-    """Weight the colour loss by the crop sampler's importance weights (colour fitted as under uniform rays).
-    Unweighted, held-out crop IoU was higher (0.44 against 0.41 on blender-dev ``rgb_cotton_42_moderate``, 0.81
-    against 0.78 on the default scene) but the counts from the NeRF clouds were worse on both cotton scenes
-    measured, better on the apple plant (``benchmarks/results/crop_iou.md``, 2026-12-17), so the weights stay."""
+    """Weight the colour loss by the crop sampler's importance weights, so colour and density are fitted as under
+    uniform rays (unweighted, the crop masks fit a little better but the cotton counts were worse;
+    ``benchmarks/results/crop_iou.md``)."""
     implementation: Literal["auto", "tcnn", "torch"] = "auto"
     """Hash grid and MLP implementation; "auto" is tcnn when tiny-cuda-nn and CUDA are present, else torch."""
 

@@ -167,9 +167,9 @@ MASK_NOISE_PRESETS: dict[str, MaskNoiseConfig] = {
 }
 """Named noise levels from exact masks to a poor segmenter (clean, mild, moderate, severe: severity grows in
 this order), and ``oversplit``: moderate with a quarter of the regions cut in two labels. The base miss rates
-and boundary parts were set so that the missed, merged and boundary-IoU figures of the four graded presets on
-the default scene stay those of the first noise model (before fragments, strays and pixel offsets were added);
-``python -m cropnerf_ns.synthetic.noise_stats SCENE`` prints them.
+and boundary parts set the missed, merged and boundary-IoU figures of the four graded presets, which fragments,
+strays and pixel offsets leave as they are on the default scene; ``python -m cropnerf_ns.synthetic.noise_stats
+SCENE`` prints them.
 
 ``realistic`` and ``realistic-severe`` model the errors published segmenters make on fruit: a fine-tuned
 YOLO-seg or Mask R-CNN (``realistic``), and a zero-shot or poorly matched one (``realistic-severe``). They
