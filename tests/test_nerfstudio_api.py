@@ -92,7 +92,8 @@ def api_problems(path: Path, relative: str) -> list[str]:
             node, (ast.AugAssign, ast.AnnAssign)) else []
         for target in targets:
             if isinstance(target, ast.Attribute) and _dotted(target.value) in modules:
-                problems.append(f"{relative}:{node.lineno}: assigns {_dotted(target)}, an attribute of a nerfstudio module")
+                problems.append(
+                    f"{relative}:{node.lineno}: assigns {_dotted(target)}, an attribute of a nerfstudio module")
         if isinstance(node, ast.Call):
             for arg in [*node.args, *(k.value for k in node.keywords)]:
                 if isinstance(arg, (ast.Name, ast.Attribute)) and _dotted(arg) in modules:
@@ -153,7 +154,9 @@ BREACHES = [
 
 
 @pytest.mark.parametrize(("file", "source", "found"), BREACHES)
-def test_a_use_of_nerfstudios_internals_is_found(tmp_path: Path, monkeypatch, file: str, source: str, found: str) -> None:
+def test_a_use_of_nerfstudios_internals_is_found(
+    tmp_path: Path, monkeypatch, file: str, source: str, found: str
+) -> None:
     """The same walk on a copy of the package with one breach added; ``CropField`` reading ``_sample_locations``
     is found by the class check."""
     copy = tmp_path / "cropnerf_ns"
