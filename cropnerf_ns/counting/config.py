@@ -107,62 +107,48 @@ class CountingConfig:
     """Fewest such regions for a size estimate; with fewer (sparse masks), ``size_max_blocked`` is relaxed."""
     size_blocked_step: float = 0.15
     """... by this share of the rim per step (0.35, 0.5, 0.65, ... 1), so the least hidden regions still size
-    the crop: every hidden region reads small (on a lobed boll with 20 masked views, 0.79 of the truth)."""
+    the crop: every hidden region reads small."""
     size_tolerance: float = 0.2
     """After each partition its instances are measured (extents, :func:`cropnerf_ns.counting.size.
     instance_extents`). When their ``size_check_quantile`` is smaller than the diameter assumed by more than a
     factor ``1 + size_tolerance``, the size was too large (isolated crops whole, touching ones merged): it
-    re-runs with a smaller size. At the estimated size that quartile read 0.92 to 1.12 of it on blender-dev,
-    at 1.4 times it 0.65 to 0.90, at twice it 0.47 to 0.73 (measured before the cuts of two-crop shapes and
-    before the rim cells counted half; read after the cuts since 2026-12-21 (bdd09ec), ``apple_71_severe`` at 1.4
-    times reads 0.77 and lands; at twice 0.83 and keeps that size, which ``size_probe`` then finds:
-    ``benchmarks/results/counting_size_scale.md``, section of 2026-12-21 (bdd09ec)). The same tolerance bounds that
-    smaller size from below: at least the masks' estimate over ``1 + size_tolerance``
-    (:func:`cropnerf_ns.counting.size.bounded_landing`)."""
+    re-runs with a smaller size. The same tolerance bounds that smaller size from below: at least the masks'
+    estimate over ``1 + size_tolerance`` (:func:`cropnerf_ns.counting.size.bounded_landing`). The extents read at
+    right and too large sizes: ``benchmarks/results/counting_parameters.md``."""
     size_check_quantile: float = 0.25
     """... the quantile of the instances' extents compared: the smaller instances are the single crops (the
     median cannot see a size too large under severe masks, where merged masks inflate the larger extents as
-    much as the excess size does: it read up to 1.13 of twice the size)."""
+    much as the excess size does)."""
     size_landing: float = 0.1
-    """... the quantile of the instances' extents taken then: the smallest instances are the isolated crops
-    (at twice the estimate it landed on 0.80 to 1.06 of it on nine blender-dev cases; the lower quartile
-    landed on 0.94 to 1.46). The same quantile weighted by the instances' points must be below the bar too:
-    fragments and partly reconstructed crops hold few points (on a NeRF cloud of a cotton plant at the right
-    size the lower quartile read 0.83, the weighted 10th percentile 0.87; at twice the size, on six blender-dev
-    cases, the weighted one read 0.44 to 0.77)."""
+    """... the quantile of the instances' extents taken then: the smallest instances are the isolated crops.
+    The same quantile weighted by the instances' points must be below the bar too: fragments and partly
+    reconstructed crops hold few points (``benchmarks/results/counting_parameters.md``)."""
     size_pieces: float = 0.35
     """Instances larger than the assumed diameter by more than a factor ``1 + size_pieces`` (their median) are
-    pieces of crops held apart by ``max_span`` (they read 1.4 to 1.5 at half and at 0.7 times the true size
-    alike): it re-runs with their median as the size, a lower bound of the crop's, so the correction never
-    overshoots and a second one finishes it (:func:`cropnerf_ns.counting.size.corrected_size`). Right sizes read
-    at most 1.3 (lobed and elongated crops extend beyond their mask-equivalent diameter, merged masks join
-    pairs)."""
+    pieces of crops held apart by ``max_span``: it re-runs with their median as the size, a lower bound of the
+    crop's, so the correction never overshoots and a second one finishes it
+    (:func:`cropnerf_ns.counting.size.corrected_size`). The bar lies between what pieces read and what right sizes
+    read (lobed and elongated crops extend beyond their mask-equivalent diameter, merged masks join pairs;
+    ``benchmarks/results/counting_parameters.md``)."""
     size_pieces_weighted: float = 0.08
     """... and when that median is under the bar but the ``size_landing`` quantile weighted by the instances'
     points is larger than the assumed diameter by more than a factor ``1 + size_pieces_weighted``, even the
     instances that hold the smallest share of the crop points are larger than the size (the median of a
-    partition whose crops are partly cut reads like merged pairs': 1.30 on ``dev-pear-11`` at 0.74 times the
-    size, 1.30 on ``apple_71_severe`` at the estimate): it re-runs with that quantile, a gentle step. At the
-    estimate it read 0.76 to 1.12 on 24 dev and blender-dev cases, at 0.75 times 0.97 to 1.32; of the 43 dev
-    and blender-dev counts it fired at the estimate on three (``apple_71_oversplit``, whose masks cut in two
-    make the estimate small, 172 -> 166 of 158; ``rgb_cotton_42_moderate`` 24 -> 22 of 23; ``dev-cotton-11``
-    oversplit 21 of 20 both)."""
+    partition whose crops are partly cut reads like merged pairs'): it re-runs with that quantile, a gentle step
+    (``benchmarks/results/counting_parameters.md``)."""
     size_probe: float = 0.5
     """The size the partitions settle on is tried again at this fraction of it, unless a size that small was
     tried (:func:`cropnerf_ns.counting.size.next_partition`): cut with half the true size, crops come apart in
-    pieces that read larger than the size (1.4 to 1.5 of it; long crops in halves that read smaller), so the
-    size stands; cut with half of twice the true size, crops are whole and it is taken. Twice the estimate on
-    ``apple_71_severe`` (blender-dev, a dense tree under severe masks) leaves no crop isolated, and its extents
-    agree with it (43 of 158 without the probe, 140 with, the count at the estimate). Half, not 0.7: below a
-    right size two guards then refuse the probe, the pieces' extent and the count (at half the size it is 4 to
-    6.6 times the count, over the square of the shrink; at 0.7 times, 1.3 to 2.1 times, within it;
-    ``counting_size_curve.md``). One more partition per count, at half the size: 7 s -> 12 s per count on
-    three blender-dev and dev cases of 20 to 82 crops while every partition rasterised the views again; since
-    2026-12-21 (a3ff0cf) the views are rasterised once per count, and a partition costs its merge only."""
+    pieces that read larger than the size (long crops in halves that read smaller), so the size stands; cut with
+    half of twice the true size, crops are whole and it is taken (on a dense tree a size too large leaves no
+    crop isolated, and its extents agree with it). Half, not 0.7: below a right size two guards then refuse the
+    probe, the pieces' extent and the count, which grows about as the square of the shrink
+    (``benchmarks/results/counting_size_curve.md``). It costs one more partition's merge per count; the views
+    are rasterised once (``benchmarks/results/counting_parameters.md``)."""
     size_passes: int = 4
-    """Most partitions per count: from half the true size the pieces' median takes two re-runs (0.5, 0.74, 1.0)
-    and the weighted check one more; from twice it one landing settles it; the last partition is kept if none
-    agrees (the one before a refused landing, :func:`cropnerf_ns.counting.size.next_size`)."""
+    """Most partitions per count: from half the true size the pieces' median takes two re-runs and the weighted
+    check one more; from twice it one landing settles it; the last partition is kept if none agrees (the one
+    before a refused landing, :func:`cropnerf_ns.counting.size.next_size`)."""
 
     # cropnerf+: partition and merge, in instance diameters d.
     min_points_fraction: float = 0.25
@@ -186,40 +172,35 @@ class CountingConfig:
     """The crop's elongation is this quantile of the sizing mask regions' elongations (major-axis length over
     equivalent diameter, :func:`cropnerf_ns.counting.evidence.region_elongation`): a low one, since merged
     neighbours read long (two touching discs 1.5) and foreshortened long crops read short; most regions of a
-    cloud are single crops. It read 1.02 to 1.17 for round, lobed and pear-shaped crops under every mask
-    preset (dev and blender-dev), 1.23 to 1.39 for crops 2 to 3.5 times longer than wide (``dev-generic-12``,
-    ground-truth and NeRF-like clouds), lower under noisier masks, whose dilated and eroded boundaries and
-    halves round a long silhouette."""
+    cloud are single crops. Noisier masks read lower: their dilated and eroded boundaries and halves round a
+    long silhouette (``benchmarks/results/counting_parameters.md``)."""
     round_excess: float = 0.15
     """A crop whose elongation exceeds a disc's (1) by at most this share is round: every span limit is then in
     d, as measured on round, lobed and pear-shaped crops; beyond it the limits grow with the crop's length
     (``elongation_power``). Stated as the excess over a disc, the one shape whose elongation is known (a share
-    of the elongation itself would put the limit below any crop's at 0.7 times: at a limit of 0.805, every
-    round crop read long and ``apple_71_severe`` counted 47 of 158)."""
+    of the elongation itself puts the limit below what round crops read, and they are cut;
+    ``benchmarks/results/counting_parameters.md``)."""
     elongation_power: float = 1.667
     """Crop length = d times ``(elongation / (1 + round_excess))^elongation_power`` (at least d), the unit of the
     span limits. A crop ``a`` times longer than wide is ``a^(2/3)`` diameters long; seen at an angle t to its
     axis its silhouette is ``sqrt(a^2 sin^2 t + cos^2 t)`` times longer than wide and reads the square root of
     that as its elongation ``e``. Randomly oriented, the lower quartile of ``e`` is seen at ``cos t = 0.75``, so
     ``e^4 = 0.44 a^2 + 0.56``, and the length grows as ``e`` to the power 1.56 to 1.73 for crops 2 to 3.5 times
-    longer than wide (``e`` 1.25 to 1.4): 5/3. (The side-on relation, 4/3, left ``dev-generic-12`` at 22 and 25
-    of 20 under severe and over-segmented masks, which round the silhouettes.) Without the length those crops
-    came apart (25 of 20 with exact masks)."""
+    longer than wide (``e`` 1.25 to 1.4): 5/3. Long crops come apart without the length, and with the side-on
+    relation (4/3) under masks that round their silhouettes (``benchmarks/results/counting_parameters.md``)."""
     split_span: float = 1.0
     """An instance whose subcluster centroids span more than this many crop lengths may be two crops (touching
-    pairs span 1.5 to 2.3 true diameters on blender-dev, single crops 0.7 to 1.34; a size 1.4 times too large
-    reads a pair at 1.07 to 1.64 d, under ``max_span``): it is cut when it is also elongated
-    (``max_elongation``). At ``max_span`` or above no instance is long enough: the cuts are off."""
+    pairs span more than single crops, and a size too large still leaves a pair under ``max_span``): it is cut
+    when it is also elongated (``max_elongation``). At ``max_span`` or above no instance is long enough: the
+    cuts are off. The spans measured: ``benchmarks/results/counting_parameters.md``."""
     max_elongation: float = 1.7
-    """... beyond this ratio of its centroids' two largest principal extents (sqrt of the variances): single
-    crops read at most 1.16 (round) and 1.56 (pears, 95th percentile) on blender-dev, touching pairs 1.58 to
-    2.48 (median 1.8 to 2.06). Shape, unlike ``max_span``, does not move with a wrong size
-    (:mod:`cropnerf_ns.counting.shape`)."""
+    """... beyond this ratio of its centroids' two largest principal extents (sqrt of the variances): between
+    what single crops (round or pear-shaped) and touching pairs read. Shape, unlike ``max_span``, does not move
+    with a wrong size (:mod:`cropnerf_ns.counting.shape`; ``benchmarks/results/counting_parameters.md``)."""
     max_waist: float = 1.0
     """... and narrower at the cut than at the middle of its two halves by this ratio (mean distance of the
     centroids from the long axis, within ``waist_band``): two touching crops meet at a point, one crop is
-    widest in its middle. Single crops read 1.11 to 1.33 on blender-dev, touching pairs 0.68 to 1.11 (5th to
-    95th percentiles)."""
+    widest in its middle (``benchmarks/results/counting_parameters.md``)."""
     waist_band: float = 0.2
     """Half-width of the slices compared by ``max_waist``, as a share of the instance's length (> 0): wide enough
     to hold a few of its 10 to 30 centroids."""
@@ -229,8 +210,8 @@ class CountingConfig:
     """Evidence against joining two adjacent communities, in full votes per pair of their subclusters (one view
     where both of a pair are wholly visible under different labels votes -1): below it the masks are taken to say
     nothing. With few masked views a crop's halves are rarely seen together and keep only the votes of the rim
-    cells a neighbour's mask covers: -0.0005 to -0.0016 per pair on blender-dev with every 5th view masked, where
-    the distinct neighbours whose union fits ``max_span`` read -0.09 or less (-0.019 or less with every view)."""
+    cells a neighbour's mask covers, far weaker than those between distinct neighbours
+    (``benchmarks/results/counting_parameters.md``)."""
     min_support: float = 0.25
     """A community whose visible area lies on crop masks less than this share is not a crop (floaters, leaks)."""
     min_ownership: float = 0.5
@@ -240,11 +221,9 @@ class CountingConfig:
     min_instance_points: float = 0.1
     """An instance holding fewer points than this share of the median instance's is a floater or a shred, not
     a crop: it is dropped, before the size check reads the partition, whose lower extent quantiles it would pull
-    down (a landing that then cuts crops). NeRF clouds hold such instances of 2 to 22 points beside crops of a
-    median 130 to 190 (isolated points splat large footprints, so the masks alone keep them); the smallest crop
-    of five fresh NeRF-path trainings held 0.13 of the median (a hidden apple). A crop a third of the others'
-    diameter (a tenth of their surface points) is not counted either. On dev and blender-dev it moved 16 of 71
-    points-mode counts, 11 toward the truth: a NeRF-like one from 38 to 19 of 20, the others by 1 or 2."""
+    down (a landing that then cuts crops). NeRF clouds hold such instances beside their crops (isolated points
+    splat large footprints, so the masks alone keep them). A crop a third of the others' diameter (a tenth of
+    their surface points) is not counted either (``benchmarks/results/counting_parameters.md``)."""
 
     # How sure the count is (cropnerf_ns.counting.confidence); none of these changes the count.
     bootstrap_samples: int = 20
@@ -258,13 +237,13 @@ class CountingConfig:
     halves in one view of two, on two touching spheres, kept a confidence of 1 (tests/test_confidence.py)."""
     interval_width: float = 0.451
     """Half-width of the 90 % interval on the count, in its error scale
-    (:func:`cropnerf_ns.counting.confidence.interval_scale`): the conformal quantile (rank 59 of 64; 0.4504,
-    rounded up) of ``|truth - count| / scale`` over the 64 points-mode counts of our generator's dev split (8
-    scenes, 4 mask presets, every view or every 5th view masked; ``benchmarks/calibration.py``, 2026-12-22)."""
+    (:func:`cropnerf_ns.counting.confidence.interval_scale`): the conformal quantile, rounded up, of
+    ``|truth - count| / scale`` over the points-mode counts of our generator's dev split (``benchmarks/calibration.py``;
+    ``benchmarks/results/calibration.md``)."""
     interval_relative: float = 0.08
     """The share of the count added to the error scale for the errors every resample shares (a size read too
-    large or small, masks merged in every view), which the resamples cannot see: of 0 to 0.08 (then 0.12 to 5)
-    the narrowest mean interval on that dev split (30.8 % of the count; 0 gave 32.2 %, only the share 40 %)."""
+    large or small, masks merged in every view), which the resamples cannot see: the share that gave the
+    narrowest mean interval on that dev split (``benchmarks/results/calibration.md``)."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

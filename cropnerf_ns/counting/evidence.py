@@ -349,15 +349,13 @@ def _cell_coverage(view: ViewRaster) -> np.ndarray:
     A cell holds crop when any crop point falls in it, so the cells along a
     silhouette's edge count whole though the edge crosses them, half of each
     on average: counted whole, they widened the silhouette by about half a
-    cell, and cells grow with the point spacing (``raster_cell``). On
-    blender-dev's ``rgb_cotton_42_moderate`` the NeRF exports of three
-    trainings read 1.13 to 1.15 times the true diameter and the reference cloud
-    0.99, or 1.15 thinned to a tenth; counting rim cells half, 1.04 to 1.06,
-    0.95 and 1.03. Rim cells are crop cells with a 4-neighbour that holds no
-    crop point (cells whose crop is hidden still hold it), so the cells around
-    a hole inside a sparse silhouette count half too, and those on the image
-    border (regions cut by the border size no instance); closing the occupancy
-    (3x3) first changed the exports' reading by 0.02 to 0.03 only.
+    cell, and cells grow with the point spacing (``raster_cell``), so sparse
+    clouds (NeRF exports) read their crops too large. Rim cells are crop cells
+    with a 4-neighbour that holds no crop point (cells whose crop is hidden
+    still hold it), so the cells around a hole inside a sparse silhouette count
+    half too, and those on the image border (regions cut by the border size no
+    instance); closing the occupancy first hardly changes the reading
+    (``benchmarks/results/counting_parameters.md``).
     """
     occupied = (view.owner >= 0).reshape(view.grid.height, view.grid.width)
     inner = ndimage.binary_erosion(occupied, structure=ndimage.generate_binary_structure(2, 1), border_value=0)

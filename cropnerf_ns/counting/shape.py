@@ -4,23 +4,22 @@ The span limit (``max_span``) is the partition's only guard against joining
 two touching crops whose masks merged, and it is a multiple of the estimated
 diameter: with a size 1.4 times too large a touching pair fits under it, and
 under severe masks (merged in most views) the pair is counted once. The shape
-of an instance does not move with that estimate. On blender-dev's clean clouds
-(subcluster centroids of each true crop, and of each touching pair):
+of an instance does not move with that estimate. On the subcluster centroids
+of each true crop, and of each touching pair, of independent renders
+(``benchmarks/results/counting_parameters.md``):
 
-- single crops, round or pear-shaped, are at most about 1.6 times longer than
-  wide (:func:`elongation`), touching pairs about twice;
+- single crops, round or pear-shaped, are less elongated (:func:`elongation`)
+  than touching pairs;
 - a pair is narrower where its crops meet than at their middles, a single crop
-  is widest in its middle (:func:`waist`: singles 1.11 to 1.33, pairs 0.68 to
-  1.11, 5th to 95th percentiles).
+  is widest in its middle (:func:`waist`).
 
 An instance that is long (its centroids span more than ``split_span``
 diameters), elongated (``max_elongation``) and narrow at its 2-means cut along
 the long axis (``max_waist``) is cut there, and each part is checked again.
 The size check reads the partition before these cuts
 (:mod:`cropnerf_ns.counting.pipeline`): on NeRF clouds, whose single crops'
-extents spread wide, the cut partition read a size 13 % too large as 28 % too
-large and landed far below the truth (23 crops counted 38). Lengths are in
-the clouds' units.
+extents spread wide, the cut partition read a size a little too large as far
+too large and landed well below the truth. Lengths are in the clouds' units.
 """
 
 from __future__ import annotations

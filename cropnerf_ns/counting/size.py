@@ -88,9 +88,9 @@ def estimate_size(
     (:func:`robust_diameter`).
     The elongation is the ``elongation_quantile`` of the same regions', 1 (round)
     for semantic-only masks: their regions join touching crops and read long, and
-    there the span limit is the only guard between touching crops (blender-dev's
-    pear tree, clean masks as connected components: 84 of 82 with the span in d,
-    59 with the elongation they read, 1.19).
+    there the span limit is the only guard between touching crops (on a pear
+    tree with semantic-only masks the elongation they read cut pears apart;
+    ``benchmarks/results/counting_parameters.md``).
     """
     pools = [
         np.concatenate([m[k] for m in measured]) if measured else np.zeros((0, 2))
@@ -201,11 +201,10 @@ def corrected_size(
 
     - Pieces: when the median extent is larger than ``assumed`` by more than a
       factor ``1 + size_pieces``, the instances are pieces of crops held apart
-      by the span limit (they read about 1.45 times the size assumed whatever
-      the crop's size, at half and at 0.7 times the true size alike). A crop is
-      at least as large as its pieces, so their median is taken: it never
-      overshoots, and a second correction finishes what the first left (from
-      half the size: 0.74, then 1.0 of the truth).
+      by the span limit (their extent follows the size assumed, not the
+      crop's). A crop is at least as large as its pieces, so their median is
+      taken: it never overshoots, and a second correction finishes what the
+      first left.
     - Partly cut crops: when the median is under that bar but the
       ``size_landing`` quantile weighted by the instances' points (the extent
       of the instance a crop point lies in) is larger than ``assumed`` by more
@@ -217,14 +216,12 @@ def corrected_size(
       ``assumed`` by more than a factor ``1 + size_tolerance``, the size of the
       smallest instances is taken (the ``size_landing`` quantile). The median
       cannot see that under severe masks, where merged masks inflate the larger
-      extents as much as the excess size does (at twice the size it read up to
-      1.13 of it, the lower quartile 0.47 to 0.73, before the rim cells of
-      :func:`cropnerf_ns.counting.evidence.region_diameters` counted half; since,
-      0.83 on ``apple_71_severe``, on the bar: :func:`next_partition`'s probe
-      finds that size). The extents are read after the cuts of two-crop
-      shapes (:mod:`cropnerf_ns.counting.shape`): before them, at 1.4 times the
-      size on the severe trees, merged pairs read as one crop of about that
-      size (``apple_71_severe``: lower quartile 0.97 before, 0.77 after). The small instances must
+      extents as much as the excess size does; where the lower quartile too
+      stays near the bar, :func:`next_partition`'s probe finds the size. The
+      extents are read after the cuts of two-crop shapes
+      (:mod:`cropnerf_ns.counting.shape`): before them, with a size too large on
+      dense trees under severe masks, merged pairs read as one crop of about
+      that size (``benchmarks/results/counting_parameters.md``). The small instances must
       also hold points: the weighted ``size_landing`` quantile must be as
       small. Fragments and partly reconstructed crops of a NeRF cloud read
       small but hold few points; a size too large leaves whole crops small.
@@ -278,9 +275,8 @@ def bounded_landing(assumed: float, proposed: float | None, floor: float | None)
 
     The masks say how large a crop is; the extents may read small for another reason than a size too large:
     whole crops that a NeRF cloud holds only in part. Cut below the masks' size, such crops come apart at the
-    span limit, and the count climbs a cliff (``nerf_accuracy.py``'s cotton-30-small, 30 bolls: 26 to 28
-    from 1.1 down to 0.8 of the estimate, 41 at its landing, 0.73). A landing from a size set too large (by
-    hand, or by a correction up) is held only below the bound: down to it, the masks agree.
+    span limit, and the count climbs a cliff (``benchmarks/results/nerf_accuracy.md``). A landing from a size
+    set too large (by hand, or by a correction up) is held only below the bound: down to it, the masks agree.
     """
     if proposed is None or floor is None or proposed >= assumed:
         return proposed
