@@ -9,6 +9,7 @@ and outputs packages stay free of torch and nerfstudio (they count and write any
 from __future__ import annotations
 
 import ast
+import os
 from pathlib import Path
 
 import pytest
@@ -43,7 +44,8 @@ def imported_modules(source: str, module: str, is_package: bool) -> list[tuple[i
 def package_imports(root: Path = PACKAGE) -> list[tuple[str, int, str]]:
     """(file relative to the package's parent, line, imported module) for every import under ``root``."""
     rows = []
-    for path in sorted(root.rglob("*.py")):
+    files = [Path(folder) / name for folder, _, names in os.walk(root, followlinks=True) for name in names]
+    for path in sorted(p for p in files if p.suffix == ".py"):
         relative = path.relative_to(root.parent).with_suffix("")
         is_package = relative.name == "__init__"
         module = ".".join(relative.parts[:-1] if is_package else relative.parts)
@@ -121,6 +123,7 @@ def layer_problems(rows: list[tuple[str, int, str]]) -> list[str]:
 def test_the_layers_point_down() -> None:
     rows = package_imports()
     assert len(rows) > 100, "the walk found too few imports to be reading the package"
+    assert any(file.startswith("cropnerf_ns/method_configs/") for file, _, _ in rows), "method_configs (a link) unread"
     problems = layer_problems(rows)
     assert not problems, "\n".join(problems)
 

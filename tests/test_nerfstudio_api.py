@@ -160,7 +160,7 @@ def test_a_use_of_nerfstudios_internals_is_found(
     """The same walk on a copy of the package with one breach added; ``CropField`` reading ``_sample_locations``
     is found by the class check."""
     copy = tmp_path / "cropnerf_ns"
-    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"), symlinks=True)
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
     target = copy / file
     target.write_text(target.read_text() + "\n" + source)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -172,7 +172,7 @@ def test_a_use_of_nerfstudios_internals_is_found(
 
 def test_reading_an_inherited_private_attribute_is_found(tmp_path: Path, monkeypatch) -> None:
     copy = tmp_path / "cropnerf_ns"
-    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"), symlinks=True)
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
     field = copy / "model" / "field.py"
     text = field.read_text()
     assert "self.grid_positions(ray_samples)" in text
