@@ -12,8 +12,8 @@ The viewer: ``ns-cropcount --load-config`` counts the run into its default count
 which the viewer draws; kept when newer than the checkpoint), ``ns-viewer --load-config`` is started on it from
 the folder above the run's ``outputs/`` (config.yml's paths are relative to it), and its web client (viser,
 WebGL) is opened by headless Chromium with its software WebGL (SwiftShader) and driven through the DevTools
-protocol (``websockets``, which viser already needs): the training cameras hidden, the view turned and drawn
-back from the plant, the panel scrolled to the count's line, and the picture taken once nerfstudio has
+protocol (``websockets``, which viser already needs): the training cameras hidden, the first view turned
+round the plant and drawn back from it if asked (``--turn``, ``--zoom-out``), the panel's *Fast* picked, the panel scrolled to the count's line, and the picture taken once nerfstudio has
 rendered at least :data:`MIN_RENDER_WIDTH` pixels across (a CPU model renders slowly) or after ``--wait``
 seconds. Both images are scaled down to :data:`WIDTH` pixels.
 """
@@ -40,8 +40,10 @@ WIDTH = 1000
 """Width of the committed screenshots, pixels."""
 VIEWER_SIZE = (1400, 1000)
 """Browser viewport of the viewer's screenshot, pixels (tall enough for the panel's count line)."""
-MIN_RENDER_WIDTH = 300
-"""Pixels across of nerfstudio's render (its panel's *Resolution*) that the viewer's screenshot waits for."""
+MIN_RENDER_WIDTH = 250
+"""Pixels across of nerfstudio's render (its panel's *Resolution*) that the viewer's screenshot waits for: the
+panel's *Fast* (render at most 256 pixels) is picked, since a CPU model's render at the default 512 takes longer
+than the client's camera updates leave it (each update restarts it, at the lowest resolution)."""
 
 
 def chromium() -> str:
@@ -161,9 +163,9 @@ class DevTools:
 PANEL_TEXT = "document.body.innerText"
 CLICK_BUTTON = """(() => {{ const b = [...document.querySelectorAll('button')].find(e => e.innerText.trim() === {0});
   if (b) b.click(); return !!b; }})()"""
-SHOW_COUNT_LINE = """(() => { const e = [...document.querySelectorAll('p, div, span')].reverse()
-  .find(e => e.children.length === 0 && e.innerText.startsWith('Count: '));
-  if (e) e.scrollIntoView({block: 'center'}); return e ? e.innerText : null; })()"""
+SHOW_COUNT_LINE = """(() => { const e = [...document.querySelectorAll('input')].find(e => e.value.startsWith('Count: '));
+  if (e) e.scrollIntoView({block: 'center'}); return e ? e.value : null; })()"""
+"""The count overlay's status field (a read-only text input of the panel): into view, its whole line returned."""
 
 
 def drag(page: DevTools, start: tuple[float, float], end: tuple[float, float], button: str = "left") -> None:
@@ -176,7 +178,7 @@ def drag(page: DevTools, start: tuple[float, float], end: tuple[float, float], b
     page.call("Input.dispatchMouseEvent", type="mouseReleased", x=end[0], y=end[1], button=button, clickCount=1)
 
 
-def viewer_screenshot(config: Path, work: Path, out: Path, port: int, wait_s: float, zoom_out: int) -> None:
+def viewer_screenshot(config: Path, work: Path, out: Path, port: int, wait_s: float, turn: int, zoom_out: int) -> None:
     """Count the run into its default count folder, start ``ns-viewer`` on it and screenshot its web client."""
     folder = training_folder(config)
     config = config.absolute()
@@ -203,10 +205,17 @@ def viewer_screenshot(config: Path, work: Path, out: Path, port: int, wait_s: fl
                 time.sleep(2)
         page = DevTools(VIEWER_SIZE, Path(tempfile.mkdtemp(prefix="chromium-", dir=work)))
         page.call("Page.navigate", url=f"http://127.0.0.1:{port}")
-        page.idle(20)  # the client connects and receives the scene
+        deadline = time.monotonic() + 180
+        while "Hide Train Cams" not in (page.evaluate(PANEL_TEXT) or ""):  # the client has the viewer's panel
+            if time.monotonic() > deadline:
+                sys.exit(f"error: the viewer's web client did not connect to ns-viewer in 3 min; see {log}")
+            page.idle(2)
+        page.idle(5)  # and the scene
         page.evaluate(CLICK_BUTTON.format(json.dumps("Hide Train Cams")))
+        page.evaluate(CLICK_BUTTON.format(json.dumps("Fast")))
         canvas = (VIEWER_SIZE[0] * 0.4, VIEWER_SIZE[1] * 0.55)
-        drag(page, canvas, (canvas[0] + 120, canvas[1] + 60))  # a little from above and to the side
+        if turn:
+            drag(page, canvas, (canvas[0] + turn, canvas[1]))
         for _ in range(zoom_out):  # back from the plant
             page.call("Input.dispatchMouseEvent", type="mouseWheel", x=canvas[0], y=canvas[1], deltaX=0, deltaY=120)
             page.idle(0.3)
@@ -216,6 +225,7 @@ def viewer_screenshot(config: Path, work: Path, out: Path, port: int, wait_s: fl
             page.idle(5)
             found = re.search(r"Resolution: (\d+)\D(\d+)px", page.evaluate(PANEL_TEXT) or "")
             width = int(found.group(1)) if found else 0
+            print(f"viewer: nerfstudio renders {width} px across", flush=True)
             if width >= MIN_RENDER_WIDTH:
                 page.idle(5)  # the frame reaches the canvas
                 break
@@ -250,7 +260,8 @@ def main() -> None:
     parser.add_argument("--port", type=int, default=7077, help="the viewer's port")
     parser.add_argument("--wait", type=float, default=300,
                         help="seconds the viewer's screenshot waits at most for nerfstudio's render")
-    parser.add_argument("--zoom-out", type=int, default=4, help="mouse-wheel steps back from the viewer's first view")
+    parser.add_argument("--turn", type=int, default=0, help="pixels to drag the viewer's first view round the plant")
+    parser.add_argument("--zoom-out", type=int, default=0, help="mouse-wheel steps back from the viewer's first view")
     args = parser.parse_args()
     if args.viewer_only and not args.load_config:
         parser.error("--viewer-only needs --load-config")
@@ -260,7 +271,7 @@ def main() -> None:
         report_screenshot(args.work_dir, args.out_dir / "report.png")
     if args.load_config:
         viewer_screenshot(args.load_config, args.work_dir, args.out_dir / "viewer.png", args.port, args.wait,
-                          args.zoom_out)
+                          args.turn, args.zoom_out)
     print(f"wrote {args.out_dir}")
 
 
