@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from counting_scenes import render_mask, ring_cameras, sphere_points, wall_points
-from cropnerf_ns.counting import CountingConfig, CountingError, count_instances
+from cropnerf_ns.counting import VARIANTS, CountingConfig, CountingError, count_instances
 from cropnerf_ns.counting.evidence import (
     Blocks, Clouds, Evidence, ViewCells, rasterise_view, region_diameters, subcluster_areas,
 )
@@ -362,3 +362,12 @@ def test_adjacent_communities_join_unless_the_masks_disagree_beyond_the_floor():
     assert joined(-0.02, 0.005) == 2
     assert joined(-0.001, 0.0) == 2
     assert joined(0.0, 0.0) == 1
+
+
+def test_every_variant_has_one_strategy_and_only_cropnerf_plus_reads_the_size():
+    from cropnerf_ns.counting.variants import STRATEGIES
+
+    assert set(STRATEGIES) == set(VARIANTS)
+    assert [v for v, s in STRATEGIES.items() if s.sized] == ["cropnerf+"]
+    assert STRATEGIES["full"].partition is not STRATEGIES["both"].partition  # label propagation, not components
+    assert STRATEGIES["full"].votes is STRATEGIES["both"].votes  # both weigh votes by r = v c

@@ -93,12 +93,7 @@ from cropnerf_ns.counting.evidence import (
     region_diameters,
     subcluster_areas,
 )
-from cropnerf_ns.counting.merge import (
-    greedy_additive_contraction,
-    positive_components,
-    signed_affinity,
-    signed_label_propagation,
-)
+from cropnerf_ns.counting.merge import signed_affinity
 from cropnerf_ns.counting.partition import (
     kmeans_subclusters,
     local_spacing,
@@ -108,6 +103,7 @@ from cropnerf_ns.counting.partition import (
 )
 from cropnerf_ns.counting.refine import attach_unowned, drop_sparse_instances, resolve_fragments
 from cropnerf_ns.counting.shape import split_elongated
+from cropnerf_ns.counting.variants import STRATEGIES
 from cropnerf_ns.counting.size import (
     corrected_size,
     estimate_size,
@@ -227,7 +223,8 @@ def count_instances(
     report("superclusters", 0, 1)
     eps = config.dbscan_eps / normalisation_scale
     min_points = config.dbscan_min_points
-    if config.variant == "cropnerf+":
+    sized = STRATEGIES[config.variant].sized
+    if sized:
         min_points = _density_min_points(crop_local, eps, min_points, config)
     super_labels = superclusters(crop_local, eps, min_points)
     report("superclusters", 1, 1)
@@ -250,7 +247,7 @@ def count_instances(
     )
     views, measured = _rasterise_views(cameras, masks, clouds, config, semantic_only, report)
     diameter, elongation, floor = None, 1.0, None
-    if config.variant == "cropnerf+":
+    if sized:
         estimate = estimate_size(measured, clouds, config, semantic_only)
         diameter, elongation = config.instance_diameter or estimate.diameter, estimate.elongation
         floor = estimate.diameter / (1.0 + config.size_tolerance)
@@ -258,7 +255,7 @@ def count_instances(
     counts: list[int] = []
     partitions: list[tuple[np.ndarray, int, int]] = []
     keep, probed = 0, None
-    for _ in range(config.size_passes if config.variant == "cropnerf+" else 1):
+    for _ in range(config.size_passes if sized else 1):
         partitions.append(_partition(views, clouds, eps, diameter, elongation, config, report))
         if diameter is None:
             break
@@ -291,7 +288,7 @@ def count_instances(
         total_subclusters=num_sub,
         instance_diameter=diameter,
         diameter_passes=tuple(passes),
-        elongation=elongation if config.variant == "cropnerf+" else None,
+        elongation=elongation if sized else None,
         warnings=notes,
         count_interval=sure.interval if instances else None,
         resampled_counts=tuple(int(c) for c in sure.resampled_counts),
@@ -331,6 +328,7 @@ def _partition(
     cut K k-means subclusters per supercluster.
     """
     points, groups, num_super = clouds.crop, clouds.subcluster, clouds.num_subclusters
+    sized = STRATEGIES[config.variant].sized
     length = None
     if diameter is not None:
         groups = superclusters(points, max(eps, config.regroup * diameter), 1)
@@ -353,7 +351,7 @@ def _partition(
     centroids = _subcluster_centroids(points, sub, num_sub)
     members_of = [np.flatnonzero(sub_group == g) for g in range(num_super)]
     dists = [
-        np.linalg.norm(centroids[m][:, None] - centroids[m][None], axis=2) if config.variant == "cropnerf+" else None
+        np.linalg.norm(centroids[m][:, None] - centroids[m][None], axis=2) if sized else None
         for m in members_of
     ]
 
@@ -363,12 +361,12 @@ def _partition(
         next_id = 0
         for members, dist in zip(members_of, dists):
             local, affinity = _merge(evidence, members, dist, diameter, length, config)
-            if config.variant == "cropnerf+":
+            if sized:
                 local = resolve_fragments(local, members, evidence, affinity, dist, diameter, length, config)
                 local = split_elongated(local, centroids[members], config.split_span * length, config)
                 local = attach_unowned(local, members, evidence, affinity, dist, diameter, length, config)
             next_id = _place(community, members, local, next_id)
-        if config.variant != "cropnerf+":
+        if not sized:
             return community[sub]
         return drop_sparse_instances(community[sub], config.min_instance_points)
 
@@ -486,7 +484,7 @@ def _rasterise_views(
     """Every view rasterised once (None: no crop in it), and cropnerf+'s size samples
     (:func:`cropnerf_ns.counting.size.size_regions`) of the :func:`cropnerf_ns.counting.size.measured_views`
     that hold crop."""
-    measure = set(measured_views(len(cameras), config).tolist()) if config.variant == "cropnerf+" else set()
+    measure = set(measured_views(len(cameras), config).tolist()) if STRATEGIES[config.variant].sized else set()
 
     def rasterise(j: int, mask: np.ndarray) -> tuple[ViewCells | None, list[np.ndarray] | None]:
         view = rasterise_view(cameras[j], mask, clouds, config)
@@ -527,33 +525,16 @@ def _merge(
     evidence: Evidence, members: np.ndarray, dist: np.ndarray | None, diameter: float | None,
     length: float | None, config: CountingConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Community per subcluster of one supercluster (``members``: global subcluster indices), and the affinity
-    (cropnerf+: ``dist`` between the subclusters' centroids, ``diameter`` and ``length`` of a crop,
-    :func:`cropnerf_ns.counting.size.length_factor`)."""
+    """Community per subcluster of one supercluster (``members``: global subcluster indices), and the affinity,
+    by the variant's :class:`cropnerf_ns.counting.variants.Strategy` (cropnerf+: ``dist`` between the
+    subclusters' centroids, ``diameter`` and ``length`` of a crop, :func:`cropnerf_ns.counting.size.length_factor`)."""
     if len(members) == 1:
         return np.zeros(1, dtype=np.int64), np.zeros((1, 1))
-    label = evidence.label[:, members]
-    agreement = None
-    if config.variant == "baseline":
-        weight = (label > 0).astype(np.float64)
-    elif config.variant == "visibility":
-        weight = evidence.visibility[:, members]
-    elif config.variant == "consistency":
-        weight = evidence.consistency[:, members]
-    elif config.variant in ("both", "full"):
-        weight = evidence.reliability[:, members]
-    else:
-        majority = evidence.consistency[:, members] > 0.5
-        weight = np.where(majority, evidence.reliability[:, members], 0.0)
-        region = evidence.region_diameter[:, members].astype(np.float64)
-        trusted = np.divide(config.trusted_region * diameter, region, out=np.ones_like(region), where=region > 0)
-        agreement = np.minimum(trusted, 1.0) ** config.agreement_power
-    affinity = signed_affinity(weight, label, agreement)
-    if config.variant == "full":
-        return signed_label_propagation(affinity, seed=config.seed), affinity
-    if config.variant == "cropnerf+":
-        return greedy_additive_contraction(affinity, dist, config.max_span * length), affinity
-    return positive_components(affinity), affinity
+    strategy = STRATEGIES[config.variant]
+    weight, agreement = strategy.votes(evidence, members, diameter, config)
+    affinity = signed_affinity(weight, evidence.label[:, members], agreement)
+    span = config.max_span * length if length is not None else None
+    return strategy.partition(affinity, dist, span, config), affinity
 
 
 def _renumber(labels: np.ndarray) -> np.ndarray:
