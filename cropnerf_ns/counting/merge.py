@@ -13,6 +13,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from cropnerf_ns.counting.labels import relabel
+
 
 def signed_affinity(weight: np.ndarray, label: np.ndarray, agreement: np.ndarray | None = None) -> np.ndarray:
     """``a_ii' = sum_j w_ij w_i'j (+g_ij if lambda_ij == lambda_i'j else -1)``, (n, n), zero diagonal.
@@ -39,7 +41,7 @@ def signed_affinity(weight: np.ndarray, label: np.ndarray, agreement: np.ndarray
 def positive_components(affinity: np.ndarray) -> np.ndarray:
     """Merge every pair with affinity > 0, transitively (connected components of the positive edges)."""
     _, labels = connected_components(sparse.csr_matrix(affinity > 0), directed=False)
-    return _canonical(labels)
+    return relabel(labels)
 
 
 def signed_label_propagation(affinity: np.ndarray, seed: int = 0, max_sweeps: int = 1000) -> np.ndarray:
@@ -74,7 +76,7 @@ def signed_label_propagation(affinity: np.ndarray, seed: int = 0, max_sweeps: in
                 changed = True
         if not changed:
             break
-    return _canonical(labels)
+    return relabel(labels)
 
 
 def greedy_additive_contraction(
@@ -125,18 +127,10 @@ def greedy_additive_contraction(
     for root, group in enumerate(members):
         if parent[root] == root:
             roots[group] = root
-    return _canonical(roots)
+    return relabel(roots)
 
 
 def partition_objective(affinity: np.ndarray, labels: np.ndarray) -> float:
     """Total affinity within communities (each pair once): what correlation clustering maximises."""
     same = labels[:, None] == labels[None, :]
     return float(np.sum(np.triu(affinity * same, 1)))
-
-
-def _canonical(labels: np.ndarray) -> np.ndarray:
-    """Relabel to 0..m-1 in order of first appearance."""
-    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(len(first))
-    return rank[inverse.reshape(-1)]

@@ -6,6 +6,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
+from cropnerf_ns.counting.labels import relabel
+
 _SPACING_NEIGHBOURS = 8
 _SPACING_SAMPLE = 200_000
 
@@ -81,14 +83,7 @@ def superclusters(points: np.ndarray, eps: float, min_points: int) -> np.ndarray
         return np.zeros(0, dtype=np.int64)
     centroids, weights, voxel = _voxel_pool(points, eps / 4.0)
     raw = DBSCAN(eps=eps, min_samples=min_points).fit(centroids, sample_weight=weights).labels_[voxel]
-    labels = np.full(len(points), -1, dtype=np.int64)
-    valid = raw >= 0
-    if valid.any():
-        uniq, first = np.unique(raw[valid], return_index=True)
-        rank = np.empty(len(uniq), dtype=np.int64)
-        rank[np.argsort(first)] = np.arange(len(uniq))
-        labels[valid] = rank[np.searchsorted(uniq, raw[valid])]
-    return labels
+    return relabel(raw)
 
 
 def _voxel_pool(points: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -110,7 +105,7 @@ def kmeans_subclusters(points: np.ndarray, k: int, seed: int, resolution: float)
     centroids, weights, voxel = _voxel_pool(points, resolution)
     k = min(k, len(weights))
     start = _kmeans_pp(centroids, weights, k, np.random.default_rng(seed))
-    return _compact(lloyd(centroids, weights, start)[voxel])
+    return relabel(lloyd(centroids, weights, start)[voxel], first_seen=False)
 
 
 def voxel_subclusters(points: np.ndarray, side: float, resolution: float) -> np.ndarray:
@@ -130,7 +125,7 @@ def voxel_subclusters(points: np.ndarray, side: float, resolution: float) -> np.
     start = np.zeros((len(seeds), 3))
     np.add.at(start, seed_of, centroids * weights[:, None])
     start /= np.bincount(seed_of, weights=weights)[:, None]
-    return _compact(lloyd(centroids, weights, start)[voxel])
+    return relabel(lloyd(centroids, weights, start)[voxel], first_seen=False)
 
 
 def lloyd(points: np.ndarray, weights: np.ndarray, centroids: np.ndarray, iterations: int = 30) -> np.ndarray:
@@ -162,9 +157,3 @@ def _kmeans_pp(points: np.ndarray, weights: np.ndarray, k: int, rng: np.random.G
         centres.append(points[pick])
         dist2 = np.minimum(dist2, np.sum((points - points[pick]) ** 2, axis=1))
     return np.asarray(centres)
-
-
-def _compact(labels: np.ndarray) -> np.ndarray:
-    """Relabel to 0..n-1 without gaps (k-means may leave a cluster empty)."""
-    _, inverse = np.unique(labels, return_inverse=True)
-    return inverse.reshape(-1).astype(np.int64)

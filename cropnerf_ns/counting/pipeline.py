@@ -93,6 +93,7 @@ from cropnerf_ns.counting.evidence import (
     region_diameters,
     subcluster_areas,
 )
+from cropnerf_ns.counting.labels import relabel
 from cropnerf_ns.counting.merge import signed_affinity
 from cropnerf_ns.counting.partition import (
     kmeans_subclusters,
@@ -271,7 +272,7 @@ def count_instances(
     diameter = passes[keep] if passes else None
     labels = np.full(n_input, -1, dtype=np.int64)
     labels[kept] = point_label
-    labels = _renumber(labels)
+    labels = relabel(labels)
     report("confidence", 0, 1)
     sure = _confidence(evidenced, labels[kept], config)
     report("confidence", 1, 1)
@@ -535,18 +536,6 @@ def _merge(
     affinity = signed_affinity(weight, evidence.label[:, members], agreement)
     span = config.max_span * length if length is not None else None
     return strategy.partition(affinity, dist, span, config), affinity
-
-
-def _renumber(labels: np.ndarray) -> np.ndarray:
-    """Instance ids 0..n-1 in order of first point; -1 stays."""
-    out = np.full(len(labels), -1, dtype=np.int64)
-    valid = labels >= 0
-    if valid.any():
-        uniq, first, inverse = np.unique(labels[valid], return_index=True, return_inverse=True)
-        rank = np.empty(len(uniq), dtype=np.int64)
-        rank[np.argsort(first)] = np.arange(len(uniq))
-        out[valid] = rank[inverse.reshape(-1)]
-    return out
 
 
 def _instance_stats(points: np.ndarray, labels: np.ndarray, sure: Confidence) -> tuple[InstanceStats, ...]:

@@ -14,6 +14,7 @@ import numpy as np
 
 from cropnerf_ns.counting.config import CountingConfig
 from cropnerf_ns.counting.evidence import Evidence
+from cropnerf_ns.counting.labels import relabel
 
 
 def resolve_fragments(
@@ -71,7 +72,7 @@ def resolve_fragments(
         score[:, a] = np.where(joinable(every, every[a : a + 1])[:, 0], comm_affinity[:, a], -np.inf)
         score[a, a] = -np.inf
     drop = ~alive | ~seen
-    local = compact_communities(np.where(drop[local], -1, local))
+    local = relabel(np.where(drop[local], -1, local), first_seen=False)
     return attach_unowned(local, members, evidence, affinity, dist, diameter, length, config)
 
 
@@ -117,7 +118,7 @@ def attach_unowned(
         if fits:
             best = max(fits, key=lambda k: score[k])
             local[inside] = targets[best]
-    return compact_communities(local)
+    return relabel(local, first_seen=False)
 
 
 def _ownership(
@@ -146,15 +147,6 @@ def _ownership(
     ratio = np.where(covered >= min_seen_area * instance_cells, covered / np.maximum(region, 1), 0.0)
     np.maximum.at(share, (uniq // span) % n_comm, ratio)
     return share
-
-
-def compact_communities(local: np.ndarray) -> np.ndarray:
-    """Community ids 0..m-1 without gaps, -1 kept."""
-    out = np.full(len(local), -1, dtype=np.int64)
-    keep = local >= 0
-    if keep.any():
-        out[keep] = np.unique(local[keep], return_inverse=True)[1].reshape(-1)
-    return out
 
 
 def drop_sparse_instances(labels: np.ndarray, min_share: float) -> np.ndarray:

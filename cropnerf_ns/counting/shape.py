@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from cropnerf_ns.counting.config import CountingConfig
-from cropnerf_ns.counting.refine import compact_communities
+from cropnerf_ns.counting.labels import relabel
 
 
 def elongation(positions: np.ndarray) -> float:
@@ -60,7 +60,7 @@ def split_elongated(local: np.ndarray, centroids: np.ndarray, min_span: float, c
         local[members[part]] = next_id
         queue += [community, next_id]
         next_id += 1
-    return compact_communities(local)
+    return relabel(local, first_seen=False)
 
 
 def _long_cut(positions: np.ndarray, min_span: float, config: CountingConfig) -> np.ndarray | None:
