@@ -97,8 +97,8 @@ def test_the_size_does_not_grow_with_the_spacing_of_the_crop_cloud():
 def test_a_known_instance_diameter_replaces_the_estimate_and_is_checked_like_it():
     crop, cameras, masks, true_diameter = _sphere_scene()
     near = count_instances(crop, crop, cameras, masks, CountingConfig(instance_diameter=0.95 * true_diameter))
-    # it agrees with its one instance, and the probe at half of it cuts the sphere in pieces: it stands
-    assert near.diameter_passes == (0.95 * true_diameter, 0.5 * 0.95 * true_diameter)
+    # it agrees with its one instance; half of it would be below the masks' estimate, so no probe is made
+    assert near.diameter_passes == (0.95 * true_diameter,)
     assert near.instance_diameter == 0.95 * true_diameter
     assert near.count == 1
     # 0.05 for a 6 cm sphere: its one instance reads 1.2 times the size, so the check takes the sphere's own
@@ -311,3 +311,11 @@ def test_the_size_settled_on_is_probed_at_half_and_kept_unless_the_probe_finds_w
     # a landing before the probe is held at the floor; the probe's own check is read unbounded
     assert next_partition([1.0], [20], 0.73, None, 0.5, 1 / 1.2) == (pytest.approx(1 / 1.2), 0, None)
     assert next_partition([2.0, 1.0], [20, 60], 0.8, 0, 0.5, 1.5) == (None, 0, 0)
+
+
+def test_no_probe_is_made_below_the_masks_estimate():
+    # a crop cloud in shreds (a trained model with few masked views) agrees with half the masks' size as well as
+    # with the size itself: from the masks' estimate (floor 1 / 1.2) half of it is not tried
+    assert next_partition([1.0], [35], None, None, 0.5, 1 / 1.2) == (None, 0, None)
+    # a size given twice too large, or corrected up to it, is probed at half of it, above the floor
+    assert next_partition([2.0], [43], None, None, 0.5, 1 / 1.2) == (1.0, 0, 0)

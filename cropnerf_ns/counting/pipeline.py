@@ -31,8 +31,9 @@ scale-free and with no per-crop parameter:
    correction that turns back halved, a smaller size no lower than the
    masks' estimate over ``1 + size_tolerance``,
    :func:`cropnerf_ns.counting.size.bounded_landing`). The size they settle on is probed
-   at ``size_probe`` times itself, and given up when the probe's crops are
-   whole (:func:`cropnerf_ns.counting.size.next_partition`). So a size
+   at ``size_probe`` times itself where that stays above the same bound, and
+   given up when the probe's crops are whole
+   (:func:`cropnerf_ns.counting.size.next_partition`). So a size
    wrong by half or twice costs a re-run, not a multiplied count.
 2. *Votes by real visibility*: a view votes on a pair only with labels that
    hold a majority of each subcluster's visible area, weighted by both

@@ -293,7 +293,9 @@ def next_partition(
     landing is held at ``floor`` (:func:`bounded_landing`); the probe's own check is read as it is.
 
     When the sizes stop on one and no size at or below ``size_probe`` times it was partitioned yet, it is
-    probed there, once. Cut smaller than the crops, the probe's instances are pieces that read larger than it,
+    probed there, once, unless that is below ``floor``: from the masks' own size a probe has nothing to find
+    that the masks did not measure, and a crop cloud in shreds (a trained model with few masked views) agrees
+    with half of it as well, at up to four times the count. Cut smaller than the crops, the probe's instances are pieces that read larger than it,
     or crops cut in two whose halves read smaller: the size probed stands. If the probe agrees with its own
     size (its :func:`corrected_size`, ``proposed``, is None) and the count grew by at most the square of the
     shrink, the size probed was too large and the probe is kept. Twice the true size in a dense tree under
@@ -304,8 +306,9 @@ def next_partition(
         probe = len(passes) - 1
         return None, probed if proposed is not None or _multiplied(passes, counts, probed, probe) else probe, probed
     diameter, keep = next_size(passes, counts, bounded_landing(passes[-1], proposed, floor))
-    if diameter is None and min(passes) > size_probe * passes[keep]:
-        return size_probe * passes[keep], keep, keep
+    probe = size_probe * passes[keep]
+    if diameter is None and min(passes) > probe and (floor is None or probe >= floor):
+        return probe, keep, keep
     return diameter, keep, None
 
 
