@@ -1,9 +1,10 @@
 """The package's layers point down: every import of cropnerf_ns, module-level and inside functions, read from the
 source (AST), never imported.
 
-data, masks -> model -> export -> counting, with outputs below the viewer and the CLI, and cli on top: nothing
-outside ``cli/`` imports it, no two packages import each other (directly or round a longer loop), and the counting
-and outputs packages stay free of torch and nerfstudio (they count and write any point cloud without them).
+data, masks -> model -> export -> counting, with outputs below the viewer and the CLI, batch (a field's manifest
+and tables) below the CLI, and cli on top: nothing outside ``cli/`` imports it, no two packages import each other
+(directly or round a longer loop), and the counting, outputs and batch packages stay free of torch and nerfstudio
+(they count and write any point cloud, and a field's tables, without them).
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "cropnerf_ns"
-PACKAGES = ("data", "masks", "model", "export", "counting", "outputs", "synthetic", "cli", "method_configs")
+PACKAGES = ("data", "masks", "model", "export", "counting", "outputs", "synthetic", "batch", "cli", "method_configs")
 """The sub-packages whose imports form the layer graph."""
-LIGHT = ("counting", "outputs")
+LIGHT = ("counting", "outputs", "batch")
 """Sub-packages that must not import torch or nerfstudio."""
 HEAVY = ("torch", "nerfstudio")
 
