@@ -72,13 +72,11 @@ def read_manifest(path: Path) -> list[Plant]:
     path = Path(path)
     if not path.is_file():
         raise ManifestError([f"{path}: no such manifest; give a CSV or YAML file with a row per plant"])
-    rows = _csv_rows(path) if path.suffix.lower() == ".csv" else _yaml_rows(path)
-    if not rows:
+    rows, columns, problems = _csv_rows(path) if path.suffix.lower() == ".csv" else _yaml_rows(path)
+    if not rows and not problems:
         raise ManifestError([f"{path}: lists no plants; add a row per plant (columns {', '.join(REQUIRED)})"])
-    problems: list[str] = []
-    unknown = sorted({name for _, row in rows for name in row} - set(MANIFEST_COLUMNS))
-    for name in unknown:
-        problems.append(f"{path}: unknown column {name!r}; use only {', '.join(MANIFEST_COLUMNS)}")
+    unknown = [name for name in columns if name not in MANIFEST_COLUMNS]
+    problems[:0] = [f"{path}: unknown column {name!r}; use only {', '.join(MANIFEST_COLUMNS)}" for name in unknown]
     first_row: dict[str, str] = {}
     for where, row in rows:
         plant_id = row.get("plant_id")
@@ -120,8 +118,13 @@ def select_plants(plants: list[Plant], ids: tuple[str, ...] = (), shard: Optiona
     return chosen
 
 
-def _csv_rows(path: Path) -> list[tuple[str, dict[str, str]]]:
-    """(``line N``, row) of a CSV file with a header line; empty cells left out."""
+Rows = tuple[list[tuple[str, dict[str, str]]], list[str], list[str]]
+"""(where, row) pairs (``line N`` or ``entry N``; empty values left out), the columns in order of appearance, and
+the problems of the file's structure."""
+
+
+def _csv_rows(path: Path) -> Rows:
+    """The rows of a CSV file whose first line names the columns."""
     rows, problems = [], []
     try:
         with path.open(newline="", encoding="utf-8-sig") as handle:
@@ -133,20 +136,18 @@ def _csv_rows(path: Path) -> list[tuple[str, dict[str, str]]]:
                 values = {name.strip(): (value or "").strip() for name, value in row.items() if name is not None}
                 if any(values.values()):
                     rows.append((f"line {reader.line_num}", {k: v for k, v in values.items() if v}))
-            header = [name.strip() for name in reader.fieldnames or ()]
+            columns = [name.strip() for name in reader.fieldnames or ()]
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise ManifestError([f"{path}: not a readable CSV file ({err}); save the manifest as UTF-8 CSV"]) from None
-    missing = [name for name in REQUIRED if header and name not in header]
+    missing = [name for name in REQUIRED if columns and name not in columns]
     if missing:
         raise ManifestError([f"{path}: no {' or '.join(missing)} column in the header line; the first line names"
                              f" the columns ({', '.join(MANIFEST_COLUMNS)})"])
-    if problems:
-        raise ManifestError(problems)
-    return rows
+    return rows, columns, problems
 
 
-def _yaml_rows(path: Path) -> list[tuple[str, dict[str, str]]]:
-    """(``entry N``, row) of a YAML list of mappings (or of a mapping's ``plants`` list); values as text."""
+def _yaml_rows(path: Path) -> Rows:
+    """The rows of a YAML list of mappings (or of a mapping's ``plants`` list); values as text (a date as ISO)."""
     if path.suffix.lower() not in (".yaml", ".yml"):
         raise ManifestError([f"{path}: not a .csv, .yaml or .yml file; write the manifest as CSV or YAML"])
     try:
@@ -157,20 +158,19 @@ def _yaml_rows(path: Path) -> list[tuple[str, dict[str, str]]]:
     if isinstance(data, dict) and set(data) == {"plants"}:
         data = data["plants"]
     if data is None:
-        return []
+        return [], [], []
     if not isinstance(data, list):
         raise ManifestError([f"{path}: not a list of plants; write one mapping per plant (scene: ..., plant_id: ...)"])
-    rows, problems = [], []
+    rows, columns, problems = [], {}, []
     for number, entry in enumerate(data, start=1):
         if not isinstance(entry, dict) or any(isinstance(v, (dict, list)) for v in entry.values()):
-            problems.append(f"{path} entry {number}: not a mapping of column names to values; write scene: ...,"
-                            " plant_id: ... for each plant")
+            problems.append(f"{path} entry {number}: not a mapping of column names to single values; write"
+                            " scene: ..., plant_id: ... for each plant")
             continue
-        rows.append((f"entry {number}", {str(k): str(v).strip() for k, v in entry.items() if v is not None
-                                          and str(v).strip()}))
-    if problems:
-        raise ManifestError(problems)
-    return rows
+        columns.update(dict.fromkeys(map(str, entry)))
+        rows.append((f"entry {number}", {str(k): str(v).strip() for k, v in entry.items()
+                                          if v is not None and str(v).strip()}))
+    return rows, list(columns), problems
 
 
 def _plant(path: Path, where: str, row: dict[str, str]) -> tuple[Optional[Plant], list[str]]:
