@@ -1,7 +1,8 @@
 """A plant's results folder, ``FIELD/<plant_id>/``: what ``ns-cropcount-batch`` writes for one plant.
 
 - ``run/``: the trained run (config.yml and checkpoint) of a plant the batch trained; it appears in one rename
-  when training has finished (``.training/`` holds a training under way, ``train.log`` its output);
+  when training has finished (``.training/`` holds a training under way, ``train.log`` its output), then
+  ``training.json`` (scene, preset, iterations): a run is reused while these are unchanged;
 - ``count/``: the count folder of ``ns-cropcount`` (written as a whole);
 - ``plant.json``: written last, in one step: the plant's manifest row, the settings, the count, its interval,
   the warnings and the folders. A plant is done when it holds the row and settings of this run;
@@ -11,7 +12,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Optional
 
@@ -24,6 +24,7 @@ RUN_DIR = "run"
 COUNT_DIR = "count"
 TRAINING_DIR = ".training"
 TRAIN_LOG = "train.log"
+TRAINING_FILE = "training.json"
 RUN_CONFIG = "config.yml"
 
 
@@ -53,20 +54,25 @@ def failure(field: Path, plant: Plant) -> Optional[dict]:
     return _read_json(plant_folder(field, plant) / FAILED_FILE)
 
 
-def trained_config(field: Path, plant: Plant) -> Optional[Path]:
-    """``run/config.yml`` of a training the batch finished for this plant, or None."""
-    config = plant_folder(field, plant) / RUN_DIR / RUN_CONFIG
-    return config if config.is_file() else None
+def trained_config(field: Path, plant: Plant, training: dict) -> Optional[Path]:
+    """``run/config.yml`` of a training the batch finished for this plant with ``training`` (scene, preset,
+    iterations), or None."""
+    folder = plant_folder(field, plant)
+    config = folder / RUN_DIR / RUN_CONFIG
+    return config if config.is_file() and _read_json(folder / TRAINING_FILE) == training else None
+
+
+def record_training(field: Path, plant: Plant, training: dict) -> None:
+    """Write ``training.json`` beside a run just finished with ``training`` (scene, preset, iterations)."""
+    write_json_atomic(plant_folder(field, plant) / TRAINING_FILE, training)
 
 
 def start(field: Path, plant: Plant, redo: bool) -> None:
     """Before a plant's stages: forget its last result and failure (and with ``redo`` its training too)."""
     folder = plant_folder(field, plant)
     folder.mkdir(parents=True, exist_ok=True)
-    for name in (PLANT_FILE, FAILED_FILE):
+    for name in (PLANT_FILE, FAILED_FILE) + ((TRAINING_FILE,) if redo else ()):
         (folder / name).unlink(missing_ok=True)
-    if redo:
-        shutil.rmtree(folder / RUN_DIR, ignore_errors=True)
 
 
 def record_done(field: Path, plant: Plant, settings: dict, count: dict, run_config: Optional[Path]) -> dict:

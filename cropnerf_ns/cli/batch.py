@@ -2,8 +2,9 @@
 
 Each plant of the manifest (:mod:`cropnerf_ns.batch.manifest`) is trained with a preset (``ns-train``, in a
 process of its own; one GPU each where the cluster has GPUs, else one training at a time on half the CPUs) unless
-its row gives a trained run or clouds, then counted (``ns-cropcount``'s count, one CPU each), so the counts of
-trained plants run while others train. Results go to ``FIELD/<plant_id>/`` (:mod:`cropnerf_ns.batch.plant`),
+its row gives a trained run or clouds, then counted (``ns-cropcount``'s count: one CPU each, and a GPU for a
+trained run where the cluster has GPUs, as its model loads there), so the counts of trained plants run while
+others train. Results go to ``FIELD/<plant_id>/`` (:mod:`cropnerf_ns.batch.plant`),
 each piece in one step; a rerun skips the plants done with the same row and settings (``--redo`` counts them
 again), a failed stage is tried again ``--retries`` times and then reported with its error line while the other
 plants go on. At the end ``FIELD/plants.csv``, ``plots.csv`` and ``field.png`` are written
@@ -35,8 +36,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from cropnerf_ns.batch.field import PICTURE_FILE, PLANTS_FILE, PLOTS_FILE, write_field
 from cropnerf_ns.batch.manifest import ManifestError, Plant, read_manifest, select_plants
 from cropnerf_ns.batch.plant import (
-    COUNT_DIR, RUN_DIR, TRAIN_LOG, TRAINING_DIR, finished, plant_folder, record_done, record_failure, start,
-    trained_config,
+    COUNT_DIR, RUN_DIR, TRAIN_LOG, TRAINING_DIR, finished, plant_folder, record_done, record_failure,
+    record_training, start, trained_config,
 )
 from cropnerf_ns.counting import CountingConfig
 from cropnerf_ns.outputs.count_folder import COUNT_FILE, interval_text
@@ -110,9 +111,14 @@ def _die_with_parent() -> None:
         pass
 
 
+def training_of(plant: Plant, preset: str, iterations: Optional[int]) -> dict:
+    """What a plant's training depends on (``training.json``)."""
+    return {"scene": str(plant.scene), "preset": preset, "max_num_iterations": iterations}
+
+
 def train_stage(plant: Plant, field: Path, preset: str, iterations: Optional[int], threads: int) -> Outcome:
     """``ns-train PRESET`` on the plant's scene in ``FIELD/<id>/.training``, its output in ``train.log``; the
-    finished run is moved to ``FIELD/<id>/run`` in one rename."""
+    finished run is moved to ``FIELD/<id>/run`` in one rename, then ``training.json`` is written."""
     folder = plant_folder(field, plant)
     work = folder / TRAINING_DIR
     shutil.rmtree(work, ignore_errors=True)
@@ -137,16 +143,18 @@ def train_stage(plant: Plant, field: Path, preset: str, iterations: Optional[int
     shutil.rmtree(folder / RUN_DIR, ignore_errors=True)
     os.replace(run, folder / RUN_DIR)
     shutil.rmtree(work, ignore_errors=True)
+    record_training(field, plant, training_of(plant, preset, iterations))
     return Outcome()
 
 
-def count_stage(plant: Plant, field: Path, settings: dict, counting: CountingConfig, report: bool) -> Outcome:
-    """``ns-cropcount`` into ``FIELD/<id>/count`` (points mode, or the row's or the batch's trained run), then
-    ``plant.json``."""
+def count_stage(plant: Plant, field: Path, settings: dict, counting: CountingConfig, report: bool,
+                training: dict) -> Outcome:
+    """``ns-cropcount`` into ``FIELD/<id>/count`` (points mode, or the row's or the batch's trained run, made with
+    ``training``), then ``plant.json``."""
     from cropnerf_ns.cli import cropcount
 
     folder = plant_folder(field, plant)
-    config = None if plant.mode == "points" else plant.config or trained_config(field, plant)
+    config = None if plant.mode == "points" else plant.config or trained_config(field, plant, training)
     if plant.mode != "points" and config is None:
         return Outcome(error=f"no trained run in {folder / RUN_DIR}; train the plant first")
     args = cropcount.CropCountArgs(
@@ -237,13 +245,17 @@ def run_plants(args: BatchArgs, plants: list[Plant], settings: dict) -> dict[str
                 ref = stage.options(name=f"train {job.plant.plant_id}", max_retries=0, **train_options).remote(
                     train_stage, job.plant, field, preset, args.max_num_iterations, threads)
             else:
-                ref = stage.options(name=f"count {job.plant.plant_id}", max_retries=0, num_cpus=1).remote(
-                    count_stage, job.plant, field, settings, args.counting, args.report)
+                # a trained run loads on the GPU where there is one (a CUDA-trained model may not load on a CPU)
+                gpu = {"num_gpus": 1} if parallel_training and job.plant.mode != "points" else {}
+                ref = stage.options(name=f"count {job.plant.plant_id}", max_retries=0, num_cpus=1, **gpu).remote(
+                    count_stage, job.plant, field, settings, args.counting, args.report,
+                    training_of(job.plant, preset, args.max_num_iterations))
             in_flight[ref] = job
 
         for plant in plants:
             start(field, plant, args.redo)
-            needs_training = plant.mode == "train" and trained_config(field, plant) is None
+            training = training_of(plant, preset, args.max_num_iterations)
+            needs_training = plant.mode == "train" and trained_config(field, plant, training) is None
             job = _Job(plant, "train" if needs_training else "count", 0)
             if needs_training:
                 to_train.append(job)
