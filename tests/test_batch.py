@@ -10,6 +10,7 @@ import csv
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -245,6 +246,17 @@ def test_a_bad_manifest_is_refused_with_every_problem_before_anything_starts(sce
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].startswith("error: --plants: p7 not in the manifest") and lines[1].startswith("error: --shard 2/2")
     assert not (tmp_path / "F").exists()
+
+
+def test_an_address_where_no_ray_answers_is_refused_in_one_line(scenes, tmp_path, capsys) -> None:
+    with socket.socket() as closed:
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+    capsys.readouterr()
+    assert main(BatchArgs(manifest=scenes / "field.csv", output_dir=tmp_path / "F", address=f"127.0.0.1:{port}")) == 1
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith(f"error: --address 127.0.0.1:{port}: no Ray cluster answers there")
+    assert not list((tmp_path / "F").iterdir())
 
 
 def test_a_yaml_manifest_reads_as_its_csv(scenes, tmp_path) -> None:

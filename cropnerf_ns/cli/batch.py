@@ -21,6 +21,7 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -201,6 +202,19 @@ def _check_field(field: Path) -> Optional[str]:
     return None
 
 
+def _address_problem(address: Optional[str]) -> Optional[str]:
+    """Why nothing answers at a ``HOST:PORT`` ``--address`` (Ray itself waits minutes), or None."""
+    found = re.fullmatch(r"([^:/]+):(\d+)", address or "")
+    if found is None:
+        return None
+    try:
+        socket.create_connection((found.group(1), int(found.group(2))), timeout=10).close()
+    except OSError as err:
+        return (f"--address {address}: no Ray cluster answers there ({err.strerror or err}); start one with"
+                " `ray start --head` or leave --address out to use this machine")
+    return None
+
+
 def _start_ray(args: BatchArgs) -> bool:
     """Connect to ``--address`` or start a Ray of this machine, unless this process has one; True if started."""
     import ray
@@ -329,6 +343,10 @@ def main(args: BatchArgs) -> int:
         return _print_errors(err.problems)
     settings = settings_of(args)
     field = args.output_dir.absolute()
+    try:
+        field.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return _print_errors([f"{field}: cannot create it ({err.strerror}); give --output-dir a folder you can write"])
     share = bool(args.plants) or args.shard is not None
     failed: dict[str, str] = {}
     if not args.summarise_only:
@@ -336,9 +354,14 @@ def main(args: BatchArgs) -> int:
         CONSOLE.print(f"{len(chosen)} plants: {len(chosen) - len(todo)} done already, {len(todo)} to count",
                       highlight=False)
         if todo:
+            problem = _address_problem(args.address)
+            if problem:
+                return _print_errors([problem])
             started = time.perf_counter()
             try:
                 failed = run_plants(args, todo, settings)
+            except ConnectionError as err:
+                return _print_errors([f"--address {args.address}: {_one_line(str(err))}"])
             except KeyboardInterrupt:
                 return _print_errors([f"stopped; the finished plants are kept in {field}: run the same command"
                                       " again to go on"])
