@@ -1,8 +1,8 @@
 """Plants per hour of ``ns-cropcount-batch`` with 1 and 2 workers against a plain loop of single ``ns-cropcount``
 runs, on this machine, in points mode on the blender-dev cases (``shared/data/blender-dev`` beside the repository).
 
-    python benchmarks/batch_throughput.py                 # 8 plants (the points cases in turn)
-    python benchmarks/batch_throughput.py --plants 2      # a smoke run
+    python benchmarks/batch_throughput.py                                      # 8 plants, the points cases in turn
+    python benchmarks/batch_throughput.py --plants 2 --cases cotton_61_clean   # a smoke run
 
 Each way runs in fresh processes from the same manifest and counts into a folder of its own: the loop runs
 ``ns-cropcount`` once per plant, one after the other (as a shell loop would); the batch is one
@@ -58,10 +58,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--plants", type=int, default=8)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--cases", nargs="+", help="blender-dev case names (default every points case)")
     args = parser.parse_args()
-    cases = points_cases()
+    cases = [case for case in points_cases() if not args.cases or case.name in args.cases]
     if not cases:
-        sys.exit(f"{BLENDER_DEV}: no blender-dev points cases; put shared/data/blender-dev beside the repository")
+        sys.exit(f"{BLENDER_DEV}: no such blender-dev points case; put shared/data/blender-dev beside the repository"
+                 " and name cases with crop.ply and env.ply")
     with tempfile.TemporaryDirectory(prefix="batch-throughput-") as tmp:
         work = Path(tmp)
         plants = write_manifest(work / "field.csv", cases, args.plants)

@@ -266,15 +266,16 @@ def run_plants(args: BatchArgs, plants: list[Plant], settings: dict) -> dict[str
                     training_of(job.plant, preset, args.max_num_iterations))
             in_flight[ref] = job
 
+        counts = []
         for plant in plants:
             start(field, plant, args.redo)
             training = training_of(plant, preset, args.max_num_iterations)
             needs_training = plant.mode == "train" and trained_config(field, plant, training) is None
-            job = _Job(plant, "train" if needs_training else "count", 0)
-            if needs_training:
-                to_train.append(job)
-            else:
-                submit(job)
+            (to_train if needs_training else counts).append(_Job(plant, "train" if needs_training else "count", 0))
+        if to_train:  # the longest stage first
+            submit(to_train.popleft())
+        for job in counts:
+            submit(job)
         columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[state]}"),
                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
         with Progress(*columns, console=CONSOLE, transient=True) as progress:
@@ -298,7 +299,7 @@ def run_plants(args: BatchArgs, plants: list[Plant], settings: dict) -> dict[str
                         to_train.appendleft(follow)
                     else:
                         submit(follow)
-                running = len({job.plant.plant_id for job in in_flight.values()} | {j.plant.plant_id for j in to_train})
+                running = len({job.plant.plant_id for job in in_flight.values()})
                 state = f"{done - len(failed)} done, {running} running, {len(failed)} failed of {len(plants)}"
                 progress.update(task, completed=done, state=state)
         return failed
