@@ -211,7 +211,7 @@ def test_slurm_shards_then_summarise_only_write_the_full_runs_tables(scenes, fie
     shards = tmp_path / "F"
     assert main(BatchArgs(manifest=scenes / "field.csv", output_dir=shards, shard="0/2")) == 0
     assert sorted(p.name for p in shards.iterdir()) == ["p1", "p3"]
-    assert main(BatchArgs(manifest=scenes / "field.csv", output_dir=shards, summarise_only=True)) == 0
+    assert main(BatchArgs(manifest=scenes / "field.csv", output_dir=shards, summarise_only=True)) == 1
     assert [row["status"] for row in table(shards / "plants.csv")] == ["done", "pending", "done"]
     assert main(BatchArgs(manifest=scenes / "field.csv", output_dir=shards, shard="1/2")) == 0
     assert main(BatchArgs(manifest=scenes / "field.csv", output_dir=shards, summarise_only=True)) == 0

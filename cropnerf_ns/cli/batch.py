@@ -28,7 +28,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple, Optional
+from typing import Annotated, NamedTuple, Optional
 
 import tyro
 from rich.console import Console
@@ -54,9 +54,8 @@ ERROR_LINE = 300
 class BatchArgs:
     """Count every plant of a field's manifest on Ray; results in FIELD/<plant_id>/, tables in FIELD."""
 
-    manifest: tyro.conf.Positional[Path]
-    """CSV or YAML, a row per plant: scene, plant_id, optional plot, genotype, date, and config (a trained run) or
-    crop_cloud and env_cloud (points mode); neither: train with --preset, then count."""
+    manifest: Annotated[tyro.conf.Positional[Path], tyro.conf.arg(metavar="MANIFEST")]
+    """CSV or YAML, a row per plant: scene, plant_id, [plot, genotype, date], [config | crop_cloud, env_cloud]."""
     output_dir: Path
     """The field's folder: FIELD/<plant_id>/ per plant, plants.csv, plots.csv and field.png."""
     address: Optional[str] = None
@@ -331,7 +330,8 @@ def _follow_up(job: _Job, outcome: Outcome, retries: int, field: Path, failed: d
 
 
 def main(args: BatchArgs) -> int:
-    """Run the batch; returns the exit code (0 when every chosen plant is counted)."""
+    """Run the batch; returns the exit code: 0 when every chosen plant (with --summarise-only, every plant) is
+    counted."""
     problem = _check_field(args.output_dir.absolute())
     if problem:
         return _print_errors([problem])
@@ -379,7 +379,7 @@ def main(args: BatchArgs) -> int:
     CONSOLE.print(f"Wrote {field / PLANTS_FILE}, {PLOTS_FILE}, {PICTURE_FILE}: {status.count('done')} plants"
                   f" counted, {status.count('failed')} failed, {status.count('pending')} pending", highlight=False,
                   soft_wrap=True)
-    return 1 if failed or (args.summarise_only and "failed" in status) else 0
+    return 1 if failed or (args.summarise_only and status.count("done") < len(status)) else 0
 
 
 def entrypoint() -> None:
