@@ -371,8 +371,9 @@ def main(args: BatchArgs) -> int:
     for name, error in failed.items():
         CONSOLE.print(f"[bold red]failed:[/] {name}: {error}", highlight=False, soft_wrap=True)
     if share and not args.summarise_only:
-        CONSOLE.print("Once every share has run: ns-cropcount-batch MANIFEST --output-dir FIELD --summarise-only"
-                      " (with the same counting options) writes the tables", highlight=False, soft_wrap=True)
+        CONSOLE.print(f"Once every share has run, ns-cropcount-batch {args.manifest} --output-dir {args.output_dir}"
+                      " --summarise-only (with the same counting options) writes the tables", highlight=False,
+                      soft_wrap=True)
         return 1 if failed else 0
     rows = write_field(field, plants, settings)
     status = [row["status"] for row in rows]
