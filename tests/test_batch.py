@@ -2,7 +2,7 @@
 generated plants counted in points mode as single ``ns-cropcount`` runs count them, a killed worker's plant tried
 again, a failing plant reported while the others go on, a rerun that does nothing, a killed batch that loses no
 finished plant, the SLURM route (shards, then ``--summarise-only``), and a bad manifest refused with every problem.
-The last test trains a plant (``cropnerf-cpu``, 30 iterations) and is ``slow``."""
+The last test trains a plant (``cropnerf-cpu``, 300 iterations) and is ``slow``."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import ray
 from PIL import Image
 
 from conftest import ENV
@@ -28,8 +29,6 @@ from cropnerf_ns.cli.batch import BatchArgs, main
 from cropnerf_ns.cli.cropcount import CropCountArgs
 from cropnerf_ns.cli.cropcount import main as cropcount_main
 from cropnerf_ns.synthetic import SceneConfig, generate_scene
-
-ray = pytest.importorskip("ray")
 
 TINY = SceneConfig(num_views=16, width=160, height=120, num_instances=6)
 """A cotton plant with 6 bolls seen by 16 cameras at 160x120: a points-mode count in a few seconds."""
@@ -290,15 +289,15 @@ def test_plot_rows() -> None:
     ]
 
 
-TRAINING_ITERATIONS = 30
-"""A token training: enough to check the route (train, then count the trained run), not to count well."""
+TRAINING_ITERATIONS = 300
+"""A short run of the CPU preset: the plant's surface forms (30 iterations left none to count), not a good count."""
 
 
 @pytest.mark.slow
 def test_a_plant_without_clouds_is_trained_then_counted(tmp_path) -> None:
     """A row with neither config nor clouds trains ``cropnerf-cpu`` (FIELD/<id>/run), then counts it; a row with
     that run's config.yml counts it (count only) as the batch counted its own training."""
-    generate_scene(tmp_path / "s", SceneConfig(num_views=20, width=160, height=120, num_instances=6, seed=0))
+    generate_scene(tmp_path / "s", SceneConfig(num_views=40, width=160, height=120, seed=0))
     manifest = write_manifest(tmp_path, [{"scene": "s", "plant_id": "t1", "plot": "A"}])
     args = BatchArgs(manifest=manifest, output_dir=tmp_path / "F", max_num_iterations=TRAINING_ITERATIONS,
                      report=False)

@@ -47,7 +47,8 @@ CONSOLE = Console()
 GPU_PRESET = "cropnerf"
 CPU_PRESET = "cropnerf-cpu"
 ERROR_LINE = 300
-"""Characters of an error line kept for the report and ``failed.json``."""
+"""Characters kept of the last line of another program's output (``ns-train``'s log, an unexpected error) for
+the report and ``failed.json``; ``ns-cropcount``'s own error lines are kept whole."""
 
 
 @dataclass(frozen=True)
@@ -165,7 +166,7 @@ def count_stage(plant: Plant, field: Path, settings: dict, counting: CountingCon
         code = cropcount.main(args)
     if code != 0:
         errors = [line for line in captured.get().splitlines() if line.startswith("error:")]
-        return Outcome(error=(errors[0][len("error:"):].strip() if errors else _one_line(captured.get()))[:ERROR_LINE])
+        return Outcome(error=errors[0][len("error:"):].strip() if errors else _one_line(captured.get()))
     count = json.loads((folder / COUNT_DIR / COUNT_FILE).read_text(encoding="utf-8"))
     return Outcome(record=record_done(field, plant, settings, count, config))
 
