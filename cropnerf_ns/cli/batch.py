@@ -104,12 +104,14 @@ def _one_line(text: str) -> str:
     return (lines[-1] if lines else "no output")[:ERROR_LINE]
 
 
+_PRCTL = getattr(ctypes.CDLL(None), "prctl", None)
+"""Linux's prctl, looked up before any fork (the child of a threaded worker should run as little as it can)."""
+
+
 def _die_with_parent() -> None:
     """In a child process (Linux): be killed when the worker that started it dies."""
-    try:
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def training_of(plant: Plant, preset: str, iterations: Optional[int]) -> dict:
