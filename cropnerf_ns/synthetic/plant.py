@@ -208,6 +208,7 @@ def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch]
     hanging = config.crop in ("apple", "pear")
     lengths = np.array([b.length for b in fruiting])
     placed: list[tuple[np.ndarray, np.ndarray, float, int]] = []  # centre, vertices about it, radius, cluster
+    bounds: list[float] = []  # each placed crop's bounding-sphere radius about its centre, metres
     crops: list[Crop] = []
 
     def separation(i: int, center: np.ndarray, vertices: np.ndarray) -> float:
@@ -226,9 +227,9 @@ def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch]
         if _segment_distance(center + vertices[::29], axes).min() < -0.2 * radius:  # a branch through the crop
             return False
         bound = np.linalg.norm(vertices, axis=1).max()
-        for i, (other, other_vertices, other_radius, other_cluster) in enumerate(placed):
+        for i, (other, _, other_radius, other_cluster) in enumerate(placed):
             allowed = (-0.04 if other_cluster == cluster else 0.3) * (other_radius + radius)
-            if np.linalg.norm(other - center) - bound - np.linalg.norm(other_vertices, axis=1).max() >= allowed:
+            if np.linalg.norm(other - center) - bound - bounds[i] >= allowed:
                 continue  # bounding spheres already far enough apart
             if separation(i, center, vertices) < allowed:
                 return False
@@ -261,6 +262,7 @@ def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch]
                 continue
             mesh = template.transformed(rotation, center)
             placed.append((center, vertices, radius, cluster))
+            bounds.append(float(np.linalg.norm(vertices, axis=1).max()))
             members.append(len(placed) - 1)
             crops.append(Crop(mesh=mesh, center=center, diameter=diameter, cluster=cluster))
             if len(members) == size:
