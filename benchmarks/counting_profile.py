@@ -10,8 +10,9 @@ renders (``shared/data/blender-dev`` beside the repository; ``--blender-case``, 
 input runs in a fresh process. The stages are the pipeline's own functions, timed by wrapping them in
 ``cropnerf_ns.counting.pipeline`` (the count is the same as without): their inclusive wall time, summed over calls,
 and the peak resident memory (RSS, sampled every 5 ms) while they ran. The steps inside a partition are listed
-(``-``) once for the partitions and once for the confidence's resamples, which redo the merge. ``load`` reads the clouds (and, for
-blender, the scene); ``outputs`` writes the count folder's files; the size passes are numbered in order.
+(``-``) once for the partitions and once for the confidence's resamples, which redo the merge. ``load`` reads
+the clouds (and, for blender, the scene); ``outputs`` writes the count folder's files; the size passes are
+numbered in order.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from collections import defaultdict
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 

@@ -139,11 +139,11 @@ class CountingConfig:
     size_probe: float = 0.5
     """The size the partitions settle on is tried again at this fraction of it, unless a size that small was
     tried or it would be below the masks' estimate over ``1 + size_tolerance`` (a crop cloud in shreds agrees
-    with any small size; :func:`cropnerf_ns.counting.size.next_partition`): cut with half the true size, crops come apart in
-    pieces that read larger than the size (long crops in halves that read smaller), so the size stands; cut with
-    half of twice the true size, crops are whole and it is taken (on a dense tree a size too large leaves no
-    crop isolated, and its extents agree with it). Half, not 0.7: below a right size two guards then refuse the
-    probe, the pieces' extent and the count, which grows about as the square of the shrink
+    with any small size; :func:`cropnerf_ns.counting.size.next_partition`): cut with half the true size, crops
+    come apart in pieces that read larger than the size (long crops in halves that read smaller), so the size
+    stands; cut with half of twice the true size, crops are whole and it is taken (on a dense tree a size too
+    large leaves no crop isolated, and its extents agree with it). Half, not 0.7: below a right size two guards
+    then refuse the probe, the pieces' extent and the count, which grows about as the square of the shrink
     (``benchmarks/results/counting_size_curve.md``). It costs one more partition's merge per count; the views
     are rasterised once (``benchmarks/results/counting_parameters.md``)."""
     size_passes: int = 4

@@ -295,12 +295,13 @@ def next_partition(
     When the sizes stop on one and no size at or below ``size_probe`` times it was partitioned yet, it is
     probed there, once, unless that is below ``floor``: from the masks' own size a probe has nothing to find
     that the masks did not measure, and a crop cloud in shreds (a trained model with few masked views) agrees
-    with half of it as well, at up to four times the count. Cut smaller than the crops, the probe's instances are pieces that read larger than it,
-    or crops cut in two whose halves read smaller: the size probed stands. If the probe agrees with its own
-    size (its :func:`corrected_size`, ``proposed``, is None) and the count grew by at most the square of the
-    shrink, the size probed was too large and the probe is kept. Twice the true size in a dense tree under
-    severe masks leaves no crop isolated: every instance is a merged group that reads like one crop of the
-    size assumed, which the extents cannot tell from a right size, but the probe at half of it can.
+    with half of it as well, at up to four times the count. Cut smaller than the crops, the probe's instances
+    are pieces that read larger than it, or crops cut in two whose halves read smaller: the size probed stands.
+    If the probe agrees with its own size (its :func:`corrected_size`, ``proposed``, is None) and the count grew
+    by at most the square of the shrink, the size probed was too large and the probe is kept. Twice the true
+    size in a dense tree under severe masks leaves no crop isolated: every instance is a merged group that reads
+    like one crop of the size assumed, which the extents cannot tell from a right size, but the probe at half of
+    it can.
     """
     if probed is not None:
         probe = len(passes) - 1
