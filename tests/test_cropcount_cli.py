@@ -20,7 +20,7 @@ from scipy import ndimage
 from counting_scenes import sphere_scene, write_ply
 from cropnerf_ns.outputs.atomic import atomic_path
 from cropnerf_ns.outputs.count_folder import CountError, read_count
-from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, landing_warning, main
+from cropnerf_ns.cli.cropcount import CropCountArgs, few_masks_warning, landing_warning, main, masks_wanted
 from cropnerf_ns.counting import CountingConfig, CountingResult
 from cropnerf_ns.data import load_scene
 
@@ -292,7 +292,7 @@ def test_a_fruitnerf_scene_without_instance_masks_is_told_to_import_its_semantic
     assert not (tmp_path / "out").exists()
 
 
-def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_path):
+def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views_or_20(scene, tmp_path):
     assert few_masks_warning(load_scene(scene)) is None  # every view (12) has a mask
     sparse = tmp_path / "sparse"
     shutil.copytree(scene, sparse)
@@ -304,6 +304,8 @@ def test_few_masked_views_are_warned_of_below_a_quarter_of_the_views(scene, tmp_
     warning = few_masks_warning(load_scene(sparse))
     assert warning.startswith(f"{sparse}: only 2 of 12 views have masks")
     assert f"label 1 more with `cropnerf-pick-views {sparse} -n 1 --extend`" in warning
+    # a quarter of the views, at most 20: 15 of 60 and 20 of 147 counted well from trained models
+    assert [masks_wanted(n) for n in (12, 60, 80, 147)] == [3, 15, 20, 20]
 
 
 def test_a_landing_far_below_the_estimate_is_warned_of_with_a_command_that_counts_at_the_estimate(scene, tmp_path):

@@ -368,7 +368,8 @@ def test_the_crop_sampler_draws_its_share_from_the_dilated_crops_and_repeats_its
     c, y, x = (rays["indices"][:, i] for i in range(3))
     in_region = (c == 5) & (y >= 8) & (y < 16) & (x >= 18) & (x < 26)
     uniform_share = 64 / (3 * 40 * 60)
-    assert abs(float(in_region.float().mean()) - (0.25 + 0.75 * uniform_share)) < 0.01
+    share = 0.25 * 2 / 3  # two of the three views are masked
+    assert abs(float(in_region.float().mean()) - (share + (1 - share) * uniform_share)) < 0.01
     assert set(c.tolist()) == {5, 6, 7}  # camera indices of the dataset, all views still sampled
     assert torch.equal(rays["crop_mask"][:, 0], batch["crop_mask"][c - 5, y, x, 0])
     again = config.setup(num_rays_per_batch=4000).sample(batch)
@@ -380,6 +381,21 @@ def test_the_crop_sampler_draws_its_share_from_the_dilated_crops_and_repeats_its
     uniform = CropPixelSamplerConfig(crop_fraction=0.0).setup(num_rays_per_batch=4000).sample(batch)
     u = uniform["indices"]
     assert float(((u[:, 0] == 5) & (u[:, 1] >= 8) & (u[:, 1] < 16) & (u[:, 2] >= 18) & (u[:, 2] < 26)).float().mean()) < 0.01
+
+
+def test_the_crop_sampler_draws_its_full_share_when_every_view_is_masked() -> None:
+    # masks on some views only: the share shrinks with them, so the unmasked views keep the rays that form the
+    # plant in them; every view masked: the share is crop_fraction itself
+    from cropnerf_ns.data.sampler import CropPixelSamplerConfig
+
+    batch = sampler_batch()
+    batch["crop_mask"][2] = 0
+    config = CropPixelSamplerConfig(crop_fraction=0.25, crop_dilation=0.03, seed=3)
+    rays = config.setup(num_rays_per_batch=4000).sample(batch)
+    c, y, x = (rays["indices"][:, i] for i in range(3))
+    in_region = (c == 5) & (y >= 8) & (y < 16) & (x >= 18) & (x < 26)
+    uniform_share = 64 / (3 * 40 * 60)
+    assert abs(float(in_region.float().mean()) - (0.25 + 0.75 * uniform_share)) < 0.01
 
 
 def test_the_crop_sampler_without_masks_samples_uniformly_and_refuses_bad_shares() -> None:

@@ -120,7 +120,9 @@ third of the shared training's time."""
 def test_a_quarter_of_the_views_masked_trains_and_counts_the_plant(tmp_path: Path) -> None:
     # The paper's setting: instance masks (moderate noise) on 15 of the 60 views. Where no masked view sees a
     # point the crop field, learnt from those 15 alone, once decided crop by itself and took leaves and shreds
-    # for crops: 150 instances of 20 (F1 0.24) from this run, 104 after the full 1000 iterations.
+    # for crops: 150 instances of 20 (F1 0.24) from this run, 104 after the full 1000 iterations. With half of
+    # every batch drawn into the crop regions of those 15 views, the unmasked views lacked rays: 24 of 20 from
+    # this run (floaters in front of bolls), 13 seeded 2 (the lower bolls never formed).
     sparse = tmp_path / "sparse"
     generate_scene(sparse, replace(TRAINING_SCENE, mask_noise="moderate"))
     masks = sorted((sparse / "instances").glob("*.png"))

@@ -66,10 +66,16 @@ if TYPE_CHECKING:
 
 CONSOLE = Console(stderr=False)
 MIN_MASKED_SHARE = 0.25
-"""``--load-config`` warns when fewer than this share of the views have masks: the fewest that counted well from a
-trained CPU model, and training can still fail above it (``benchmarks/results/sparse_masks_nerf.md`` and
-``sparse_masks_export.md``). The warning changes no count; points mode needs fewer masks
-(``benchmarks/results/sparse_masks.md``)."""
+MIN_MASKED_VIEWS = 20
+"""``--load-config`` warns when fewer than :func:`masks_wanted` views have masks: a quarter of the views, at most
+20 (the paper's 15 to 30 of 150). The fewest that counted well from a trained CPU model: 15 of 60 and 20 of 60
+or 147 views; 10 of 60 did not (``benchmarks/results/sparse_masks_nerf.md`` and ``sparse_masks_export.md``). The
+warning changes no count; points mode needs fewer masks (``benchmarks/results/sparse_masks.md``)."""
+
+
+def masks_wanted(num_views: int) -> int:
+    """Masked views below which ``--load-config`` warns: a quarter of ``num_views``, at most 20."""
+    return min(MIN_MASKED_VIEWS, int(np.ceil(MIN_MASKED_SHARE * num_views)))
 LANDING_WARNING_SHARE = 0.8
 """``--load-config`` warns when the partition's size check kept a diameter below this share of the first one (the
 masks' estimate, or ``--instance-diameter``): on NeRF clouds such landings have cut crops in pieces
@@ -334,14 +340,14 @@ def viewer_hint(info: RunInfo, output_dir: Path) -> str:
 
 
 def few_masks_warning(scene: Scene) -> str | None:
-    """With --load-config: what to do when fewer than :data:`MIN_MASKED_SHARE` of the views have masks."""
+    """With --load-config: what to do when fewer than :func:`masks_wanted` views have masks."""
     masked, total = len(scene.masked_views), len(scene.views)
-    wanted = int(np.ceil(MIN_MASKED_SHARE * total))
+    wanted = masks_wanted(total)
     if masked >= wanted:
         return None
     return (
-        f"{scene.root}: only {masked} of {total} views have masks; a trained model counts well with masks on a"
-        f" quarter of the views and may count far too many with fewer: label {wanted - masked} more with"
+        f"{scene.root}: only {masked} of {total} views have masks; a trained model counted well with masks on a"
+        f" quarter of the views or on 20, and far too many with fewer: label {wanted - masked} more with"
         f" `cropnerf-pick-views {scene.root} -n {wanted - masked} --extend`"
     )
 

@@ -46,8 +46,8 @@ def main(
 
     Args:
         scene: The scene folder (or its transforms.json).
-        n: How many views to pick: counting a trained model wants about a quarter of the views masked, points
-            mode 15 to 30 of 150 (the paper).
+        n: How many views to pick: counting a trained model wants a quarter of the views masked or 20, whichever
+            is fewer; points mode 15 to 30 of 150 (the paper).
         extend: Keep the views that already have a mask and pick N more, spread around them.
         output: Also write the list (one path per line, relative to SCENE) to this file.
         copy_to: Copy the picked images into this new or empty folder (for uploading to a labelling tool).

@@ -9,6 +9,13 @@ of the leaves, stems and background next to it (on cotton scenes about 30%
 crop, 70% ring). The rest of the batch is uniform over all pixels, as
 nerfstudio samples. With the defaults a 512-ray batch holds about 80 crop rays.
 
+Where only some views are masked, the share is ``crop_fraction`` times the
+masked share of the views: each masked view's crop region then gets the rays it
+gets when every view is masked, and the unmasked views keep the rays that form
+the plant in them (at the full share, a quarter of the views masked drew half of
+every batch into the crop regions of those few views, and the plant's lower
+crops did not form; ``benchmarks/results/sparse_masks_export.md``).
+
 Because crop and its neighbourhood are drawn at the same rate, the crop
 probability the head learns near a crop is not biased by the sampling; only
 pixels far from any crop are seen less often than crop-like pixels. Colour
@@ -36,6 +43,8 @@ from torch import Tensor
 
 from nerfstudio.data.pixel_samplers import PixelSampler, PixelSamplerConfig
 
+from cropnerf_ns.data.dataset import UNKNOWN
+
 RAY_WEIGHT = "ray_weight"
 """Batch key of each ray's importance weight (N, 1): uniform-sampling probability over the sampler's, mean 1."""
 
@@ -46,7 +55,8 @@ class CropPixelSamplerConfig(PixelSamplerConfig):
 
     _target: Type = field(default_factory=lambda: CropPixelSampler)
     crop_fraction: float = 0.5
-    """Share of each batch drawn from the crop region, 0-1 (0: uniform, as nerfstudio samples)."""
+    """Share of each batch drawn from the crop region when every view is masked, 0-1 (0: uniform, as nerfstudio
+    samples); scaled by the masked share of the views when only some are."""
     crop_dilation: float = 0.01
     """Radius of the crop region around masked crop pixels, as a fraction of the image diagonal (0.01 = 4 px
     at 320x240: a ring of leaf, stem and background around each boll; the region is then about 30% crop)."""
@@ -87,6 +97,7 @@ class CropPixelSampler(PixelSampler):
         self._allowed: Optional[Tensor] = None
         self._dense: Optional[Tensor] = None
         self._weights: Optional[Tensor] = None
+        self._masked_share = 1.0
         self._warned = False
 
     def collate_image_dataset_batch(self, batch: Dict, num_rays_per_batch: int, keep_full_image: bool = False):
@@ -118,11 +129,13 @@ class CropPixelSampler(PixelSampler):
         mask: Optional[Tensor] = None,
         device: Union[torch.device, str] = "cpu",
     ) -> Tensor:
-        """(batch_size, 3) indices (image, row, column): ``crop_fraction`` from the crop region, the rest uniform."""
+        """(batch_size, 3) indices (image, row, column): ``crop_fraction`` times the masked share of the views from
+        the crop region, the rest uniform."""
         if self._region is None:
             return super().sample_method(batch_size, num_images, image_height, image_width, mask=mask, device=device)
         generator = self._generator
-        num_crop = int(round(self.config.crop_fraction * batch_size)) if len(self._region) else 0
+        share = self.config.crop_fraction * self._masked_share
+        num_crop = int(round(share * batch_size)) if len(self._region) else 0
         if self._allowed is None:
             shape = torch.tensor([num_images, image_height, image_width])
             uniform = (torch.rand((batch_size - num_crop, 3), generator=generator) * shape).long()
@@ -165,6 +178,8 @@ class CropPixelSampler(PixelSampler):
             self._allowed = None
         self._dense = region
         self._region = torch.nonzero(region)
+        masked = (crop_mask.reshape(len(crop_mask), -1) != UNKNOWN).any(dim=1)
+        self._masked_share = float(masked.float().mean()) if len(masked) else 0.0
         self._cache_key = key
 
     def _warn_uniform(self, reason: str) -> None:
