@@ -82,8 +82,8 @@ def write_results(rows: list[dict], results: Path) -> None:
         lines.append(f"| {path} | " + " | ".join(cells) + " |")
     lines += ["", "Scenes: `sparse_masks.SPECS` (the generator along the real capture path, 147 views at 320x240) with the "
               "generator's moderate masks, the masked views picked by `cropnerf-pick-views`; CPU preset, one training per "
-              "row and N, on this project's 2-core CPU machine. A dev split: `ns-cropcount --load-config` warns below a "
-              "quarter of the views masked because of this table."]
+              "row and N, on this project's 2-core CPU machine; blender-dev scenes with their own masks. A dev split: "
+              "`ns-cropcount --load-config` warns below a quarter of the views or 20 masked because of this table."]
     write_text_atomic(results / "sparse_masks_nerf.md", "\n".join(lines) + "\n")
     write_json_atomic(results / "sparse_masks_nerf.json", {"rows": rows})
     print("\n".join(lines))
