@@ -27,8 +27,8 @@ SMALL_SCENE = SceneConfig(num_views=30, width=320, height=240, seed=0)
 
 TRAINING_SCENE = SceneConfig()
 """``cropnerf-synth``'s default scene, the demo's: a cotton plant (20 bolls, about 1.8% of a view) seen by 60
-cameras at 320x240, as issue 8's bar scene; nerfstudio's split holds out 6. (With 40 of these cameras the
-trained model counted 17 of 20, centroid F1 0.92: see issue 8.)"""
+cameras at 320x240, the scene of the crop IoU bar; nerfstudio's split holds out 6. (With 40 of these cameras
+the trained model counted 17 of 20, centroid F1 0.92.)"""
 TRAINING_ITERATIONS = 1000
 """The CPU preset's whole schedule (``CPU_ITERATIONS`` in method_configs/cropnerf.py; a few minutes on 2 cores)."""
 BIN = Path(sys.executable).parent

@@ -84,7 +84,7 @@ def test_the_size_estimate_is_near_the_true_diameter_and_a_known_one_counts_righ
 
 @pytest.mark.parametrize("name", list(SCENES))
 def test_a_size_wrong_by_half_or_twice_changes_the_count_by_at_most_15_percent(scenes, name):
-    # issue 7: the estimate from the masks is scaled by 0.5, 0.7, 1.4 and 2 (as benchmarks/counting_accuracy.py
+    # The estimate from the masks is scaled by 0.5, 0.7, 1.4 and 2 (as benchmarks/counting_accuracy.py
     # --size-scale does). The partition measures its instances, finds them inconsistent with the size it was
     # given (crops in pieces, or pairs merged) and re-runs with their size.
     _, crop, env, cameras, masks, scale, _ = scenes[name]

@@ -29,9 +29,9 @@ from cropnerf_ns.export.scoring import centroid_scores
 from cropnerf_ns.synthetic import generate_scene
 
 MIN_CROP_IOU = 0.7
-"""Issue 8's bar. Measured 0.775 on the 6 held-out views (``benchmarks/crop_iou.py``, the same scene; bolls about
-1.8% of a view); 0.741 when every pixel's crop loss reached the density at full strength, 0.042 with the crop
-loss kept off the density (40 views; benchmarks/results/crop_iou.md)."""
+"""The held-out crop IoU bar of the CPU preset. Measured 0.775 on the 6 held-out views (``benchmarks/crop_iou.py``,
+the same scene; bolls about 1.8% of a view); 0.741 when every pixel's crop loss reached the density at full
+strength, 0.042 with the crop loss kept off the density (40 views; benchmarks/results/crop_iou.md)."""
 HELD_OUT_VIEWS = TRAINING_SCENE.num_views - math.ceil(0.9 * TRAINING_SCENE.num_views)
 """Views of nerfstudio's test split (its default ``train_split_fraction`` 0.9 keeps ceil(0.9 n) for training)."""
 MIN_F1 = 0.8
