@@ -357,6 +357,12 @@ def sampler_batch() -> dict:
     return {"image": torch.rand(3, 40, 60, 3), "crop_mask": crop_mask, "image_idx": torch.tensor([5, 6, 7])}
 
 
+def in_crop_region(indices: torch.Tensor) -> torch.Tensor:
+    """Whether each drawn (image, row, column) lies in :func:`sampler_batch`'s crop region at dilation 0.03."""
+    c, y, x = (indices[:, i] for i in range(3))
+    return (c == 5) & (y >= 8) & (y < 16) & (x >= 18) & (x < 26)
+
+
 def test_the_crop_sampler_draws_its_share_from_the_dilated_crops_and_repeats_itself() -> None:
     from cropnerf_ns.data.sampler import CropPixelSamplerConfig, crop_region
 
@@ -366,7 +372,7 @@ def test_the_crop_sampler_draws_its_share_from_the_dilated_crops_and_repeats_its
     config = CropPixelSamplerConfig(crop_fraction=0.25, crop_dilation=0.03, seed=3)
     rays = config.setup(num_rays_per_batch=4000).sample(batch)
     c, y, x = (rays["indices"][:, i] for i in range(3))
-    in_region = (c == 5) & (y >= 8) & (y < 16) & (x >= 18) & (x < 26)
+    in_region = in_crop_region(rays["indices"])
     uniform_share = 64 / (3 * 40 * 60)
     share = 0.25 * 2 / 3  # two of the three views are masked
     assert abs(float(in_region.float().mean()) - (share + (1 - share) * uniform_share)) < 0.01
@@ -379,8 +385,7 @@ def test_the_crop_sampler_draws_its_share_from_the_dilated_crops_and_repeats_its
     assert float(weights.mean()) == pytest.approx(1.0)
     assert float((weights * in_region.float()).mean()) == pytest.approx(uniform_share, rel=0.1)
     uniform = CropPixelSamplerConfig(crop_fraction=0.0).setup(num_rays_per_batch=4000).sample(batch)
-    u = uniform["indices"]
-    assert float(((u[:, 0] == 5) & (u[:, 1] >= 8) & (u[:, 1] < 16) & (u[:, 2] >= 18) & (u[:, 2] < 26)).float().mean()) < 0.01
+    assert float(in_crop_region(uniform["indices"]).float().mean()) < 0.01
 
 
 def test_the_crop_sampler_draws_its_full_share_when_every_view_is_masked() -> None:
@@ -392,10 +397,8 @@ def test_the_crop_sampler_draws_its_full_share_when_every_view_is_masked() -> No
     batch["crop_mask"][2] = 0
     config = CropPixelSamplerConfig(crop_fraction=0.25, crop_dilation=0.03, seed=3)
     rays = config.setup(num_rays_per_batch=4000).sample(batch)
-    c, y, x = (rays["indices"][:, i] for i in range(3))
-    in_region = (c == 5) & (y >= 8) & (y < 16) & (x >= 18) & (x < 26)
     uniform_share = 64 / (3 * 40 * 60)
-    assert abs(float(in_region.float().mean()) - (0.25 + 0.75 * uniform_share)) < 0.01
+    assert abs(float(in_crop_region(rays["indices"]).float().mean()) - (0.25 + 0.75 * uniform_share)) < 0.01
 
 
 def test_the_crop_sampler_without_masks_samples_uniformly_and_refuses_bad_shares() -> None:

@@ -71,11 +71,6 @@ MIN_MASKED_VIEWS = 20
 20 (the paper's 15 to 30 of 150). The fewest that counted well from a trained CPU model: 15 of 60 and 20 of 60
 or 147 views; 10 of 60 did not (``benchmarks/results/sparse_masks_nerf.md`` and ``sparse_masks_export.md``). The
 warning changes no count; points mode needs fewer masks (``benchmarks/results/sparse_masks.md``)."""
-
-
-def masks_wanted(num_views: int) -> int:
-    """Masked views below which ``--load-config`` warns: a quarter of ``num_views``, at most 20."""
-    return min(MIN_MASKED_VIEWS, int(np.ceil(MIN_MASKED_SHARE * num_views)))
 LANDING_WARNING_SHARE = 0.8
 """``--load-config`` warns when the partition's size check kept a diameter below this share of the first one (the
 masks' estimate, or ``--instance-diameter``): on NeRF clouds such landings have cut crops in pieces
@@ -337,6 +332,11 @@ def viewer_hint(info: RunInfo, output_dir: Path) -> str:
     default = output_dir.absolute() == info.config_path.parent / DEFAULT_OUTPUT
     where = "" if default else f" (then enter {output_dir.absolute()} as its Count folder)"
     return f"To see the instances over the scene: {command}{where}"
+
+
+def masks_wanted(num_views: int) -> int:
+    """Masked views below which ``--load-config`` warns: a quarter of ``num_views``, at most 20."""
+    return min(MIN_MASKED_VIEWS, int(np.ceil(MIN_MASKED_SHARE * num_views)))
 
 
 def few_masks_warning(scene: Scene) -> str | None:

@@ -207,29 +207,28 @@ def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch]
     mean = config.crop_diameter if config.crop_diameter is not None else 0.5 * (low + high)
     hanging = config.crop in ("apple", "pear")
     lengths = np.array([b.length for b in fruiting])
-    placed: list[tuple[np.ndarray, np.ndarray, float, int]] = []  # centre, vertices about it, radius, cluster
-    bounds: list[float] = []  # each placed crop's bounding-sphere radius about its centre, metres
+    # centre, vertices about it, bounding-sphere radius about the centre (metres), radius, cluster
+    placed: list[tuple[np.ndarray, np.ndarray, float, float, int]] = []
     crops: list[Crop] = []
 
     def separation(i: int, center: np.ndarray, vertices: np.ndarray) -> float:
         """Gap between placed crop ``i`` and the candidate along the line between their centres, metres."""
-        other, other_vertices, _, _ = placed[i]
+        other, other_vertices, _, _, _ = placed[i]
         d = center - other
         distance = float(np.linalg.norm(d))
         u = d / max(distance, 1e-12)
         return distance - float((other_vertices @ u).max()) - float((-vertices @ u).max())
 
-    def fits(center: np.ndarray, vertices: np.ndarray, radius: float, cluster: int) -> bool:
+    def fits(center: np.ndarray, vertices: np.ndarray, bound: float, radius: float, cluster: int) -> bool:
         if center[2] + vertices[:, 2].min() < 0.02:
             return False
         if _segment_distance(center[None], axes)[0] < 0.8 * radius:
             return False
         if _segment_distance(center + vertices[::29], axes).min() < -0.2 * radius:  # a branch through the crop
             return False
-        bound = np.linalg.norm(vertices, axis=1).max()
-        for i, (other, _, other_radius, other_cluster) in enumerate(placed):
+        for i, (other, _, other_bound, other_radius, other_cluster) in enumerate(placed):
             allowed = (-0.04 if other_cluster == cluster else 0.3) * (other_radius + radius)
-            if np.linalg.norm(other - center) - bound - bounds[i] >= allowed:
+            if np.linalg.norm(other - center) - bound - other_bound >= allowed:
                 continue  # bounding spheres already far enough apart
             if separation(i, center, vertices) < allowed:
                 return False
@@ -244,6 +243,7 @@ def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch]
                 template = crop_mesh(config.shape, diameter, rng)
             rotation = random_rotation(rng, 0.5)
             vertices = template.vertices @ rotation.T
+            bound = float(np.linalg.norm(vertices, axis=1).max())
             if not members:
                 branch = fruiting[rng.choice(len(fruiting), p=lengths / lengths.sum())]
                 p, tangent, rb = branch.at(rng.uniform(0.25, 1.0))
@@ -255,14 +255,13 @@ def _place_crops(config: SceneConfig, axes: list[Branch], fruiting: list[Branch]
                 anchor = members[int(rng.integers(len(members)))]
                 u = rng.normal(size=3) + np.array([0.0, 0.0, -0.3 if hanging else 0.0])
                 u /= np.linalg.norm(u)
-                gap = rng.uniform(-0.03, 0.03) * (placed[anchor][2] + radius)
+                gap = rng.uniform(-0.03, 0.03) * (placed[anchor][3] + radius)
                 reach = float((placed[anchor][1] @ u).max()) + float((-vertices @ u).max())
                 center = placed[anchor][0] + u * (reach + gap)
-            if not fits(center, vertices, radius, cluster):
+            if not fits(center, vertices, bound, radius, cluster):
                 continue
             mesh = template.transformed(rotation, center)
-            placed.append((center, vertices, radius, cluster))
-            bounds.append(float(np.linalg.norm(vertices, axis=1).max()))
+            placed.append((center, vertices, bound, radius, cluster))
             members.append(len(placed) - 1)
             crops.append(Crop(mesh=mesh, center=center, diameter=diameter, cluster=cluster))
             if len(members) == size:
