@@ -356,7 +356,11 @@ class Probes:
         command = [script("ns-cropcount"), *count_args(self.scene, self.crop, self.env, out)[1:]]
         first = subprocess.Popen(command, cwd=work, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         wait_for(lambda: (work / ".out.lock").exists())  # the first holds the folder
-        second = run(count_args(self.scene, self.crop, self.env, out), work)
+        first.send_signal(signal.SIGSTOP)  # and keeps it, however fast it would count, while the second runs
+        try:
+            second = run(count_args(self.scene, self.crop, self.env, out), work)
+        finally:
+            first.send_signal(signal.SIGCONT)
         first_out, _ = first.communicate(timeout=300)
         clean, observed = refused(second, str(out))
         whole = first.returncode == 0 and sorted(listing(out) or []) == ["count.json", "instances.csv",
