@@ -25,8 +25,11 @@ from scipy import ndimage
 
 from cropnerf_ns.counting.config import CountingConfig
 from cropnerf_ns.counting.partition import voxel_index
-from cropnerf_ns.counting.raster import Grid, depth_buffer, in_image, own_cells, project, splat
+from cropnerf_ns.counting.raster import Grid, cell_order, depth_buffer, in_image, own_cells, project, splat
 from cropnerf_ns.data.cameras import Camera
+
+DEPTH_MARGIN = 1e-4
+"""Relative slack of the environment culling's depth test (float32 rounding of a block's and its points' depths)."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,7 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
     idx = np.flatnonzero(in_image(camera, uv, depth))
     if len(idx) == 0:
         return None
-    uv, depth = uv[idx], depth[idx]
+    uv, depth = np.take(uv, idx, axis=0), depth[idx]
     spacing = clouds.crop_footprint[idx]
     focal = 0.5 * (camera.fx + camera.fy)
     median_depth = float(np.median(depth))
@@ -108,7 +111,7 @@ def rasterise_view(camera: Camera, mask: np.ndarray, clouds: Clouds, config: Cou
 
     max_cells = config.max_footprint_cells
     front = surface_depth(grid, own, own_z, nearest, footprint * spacing * focal, focal, max_cells)
-    env_z = _environment_depth(camera, grid, clouds, owner >= 0, float(depth.max()) + tol, footprint, max_cells)
+    env_z = _environment_depth(camera, grid, clouds, own_z - tol, float(depth.max()) + tol, footprint, max_cells)
     np.minimum(front, env_z, out=front)
     visible = (owner >= 0) & (own_z <= front + tol)
     return ViewRaster(
@@ -150,7 +153,7 @@ class ViewCells:
     def of(cls, view: ViewRaster, region_diameter: np.ndarray) -> ViewCells:
         """Keep what :func:`subcluster_areas` reads of ``view`` and its :func:`region_diameters` (the first array)."""
         cells = np.flatnonzero(view.visible)
-        order = np.argsort(view.point_cell, kind="stable")
+        order = cell_order(view.point_cell)
         return cls(
             point=view.point[order].astype(np.int32),
             point_cell=view.point_cell[order].astype(np.int32),
@@ -199,32 +202,36 @@ class Blocks:
 
 
 def _environment_depth(
-    camera: Camera, grid: Grid, clouds: Clouds, occupied: np.ndarray, max_depth: float, footprint: float,
+    camera: Camera, grid: Grid, clouds: Clouds, relevant: np.ndarray, max_depth: float, footprint: float,
     max_cells: int,
 ) -> np.ndarray:
     """Z-buffer of the environment cloud over the cells near crop-occupied cells (``inf`` elsewhere).
 
-    Only blocks in front of the farthest crop point whose screen disk reaches a
-    crop-occupied cell are projected (culling changes nothing in the result).
+    ``relevant`` (cells,) is the depth below which an environment surface can hide the crop point of a cell
+    (``inf`` where no crop point falls). Only blocks whose screen disk reaches a crop-occupied cell and whose
+    nearest point lies in front of the farthest such depth there are projected: every other block's points,
+    footprints included, lie behind all they could cover, so culling them changes nothing where it is read.
     """
     reach = int(max_cells) + 1
-    near_crop = _box_any(occupied.reshape(grid.height, grid.width), reach)
+    bound = np.where(np.isfinite(relevant), relevant, -np.inf).astype(np.float32).reshape(grid.height, grid.width)
+    bound = ndimage.maximum_filter(bound, size=2 * reach + 1, mode="constant", cval=-np.inf)
+    near_crop = np.isfinite(bound)
     focal = 0.5 * (camera.fx + camera.fy)
     blocks = clouds.blocks
     uvb, zb = project(camera, blocks.centre)
     keep = (zb + blocks.radius > 0) & (zb - blocks.radius < max_depth)
     straddle = keep & (zb - blocks.radius <= 1e-3 * max_depth)
-    test = keep & ~straddle
-    pixel_radius = np.zeros(len(zb), dtype=np.float32)
-    pixel_radius[test] = 1.5 * blocks.radius[test] * focal / (zb[test] - blocks.radius[test])
-    keep[test] = _square_hits(near_crop, uvb[test] / grid.cell, pixel_radius[test] / grid.cell)
+    test = np.flatnonzero(keep & ~straddle)
+    pixel_radius = 1.5 * blocks.radius[test] * focal / (zb[test] - blocks.radius[test])
+    behind = _square_max(bound, uvb[test] / grid.cell, pixel_radius / grid.cell)
+    keep[test] = (zb[test] - blocks.radius[test]) * (1.0 - DEPTH_MARGIN) < behind
     idx = blocks.points_of(np.flatnonzero(keep | straddle))
-    uv, depth = project(camera, clouds.env[idx])
-    inside = in_image(camera, uv, depth) & (depth < max_depth)
-    uv, depth, idx = uv[inside], depth[inside], idx[inside]
-    cells = own_cells(grid, uv)
+    uv, depth = project(camera, np.take(clouds.env, idx, axis=0))
+    inside = np.flatnonzero(in_image(camera, uv, depth) & (depth < max_depth))
+    cells = own_cells(grid, np.take(uv, inside, axis=0))
     hit = near_crop.ravel()[cells]
-    cells, depth, idx = cells[hit], depth[hit], idx[hit]
+    cells, inside = cells[hit], inside[hit]
+    depth, idx = depth[inside], idx[inside]
     if len(idx) == 0:
         return np.full(grid.size, np.inf, dtype=np.float32)
     zbuf = depth_buffer(grid, cells, depth)
@@ -232,23 +239,40 @@ def _environment_depth(
     return surface_depth(grid, cells, zbuf, nearest, footprint * clouds.env_footprint[idx] * focal, focal, max_cells)
 
 
-def _box_any(mask: np.ndarray, reach: int) -> np.ndarray:
-    """Cells within ``reach`` cells (square) of a True cell of ``mask``."""
-    return ndimage.maximum_filter(mask.astype(np.uint8), size=2 * reach + 1, mode="constant") > 0
-
-
-def _square_hits(mask: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Whether the square of half-side ``radius`` (cells) around each ``centre`` (cells, x/y) holds a True cell."""
-    h, w = mask.shape
-    integral = np.zeros((h + 1, w + 1), dtype=np.int64)
-    integral[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0), axis=1)
+def _square_max(values: np.ndarray, centre: np.ndarray, radius: np.ndarray, levels: int = 6) -> np.ndarray:
+    """The largest of ``values`` (2-D) in the square of half-side ``radius`` (cells) around each ``centre``
+    (cells, x/y), clipped to the raster: ``-inf`` where no cell is in it, ``inf`` (unknown) where it is wider
+    than ``2**levels`` cells or not finite. A sparse table of window maxima answers each in four lookups."""
+    h, w = values.shape
+    table = [values]
+    for k in range(levels - 1):
+        t, step = table[-1], 2**k
+        nxt = np.full_like(t, -np.inf)
+        nxt[:-step, :-step] = np.maximum(
+            np.maximum(t[:-step, :-step], t[step:, :-step]), np.maximum(t[:-step, step:], t[step:, step:])
+        )
+        table.append(nxt)
+    out = np.full(len(centre), np.inf, dtype=np.float32)
     with np.errstate(invalid="ignore"):
-        x0 = np.clip(np.floor(centre[:, 0] - radius), 0, w).astype(np.int64)
-        x1 = np.clip(np.floor(centre[:, 0] + radius) + 1, 0, w).astype(np.int64)
-        y0 = np.clip(np.floor(centre[:, 1] - radius), 0, h).astype(np.int64)
-        y1 = np.clip(np.floor(centre[:, 1] + radius) + 1, 0, h).astype(np.int64)
-    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
-    return total > 0
+        corners = np.stack([np.floor(centre[:, 0] - radius), np.floor(centre[:, 0] + radius) + 1,
+                            np.floor(centre[:, 1] - radius), np.floor(centre[:, 1] + radius) + 1])
+    finite = np.isfinite(corners).all(axis=0)
+    x0, x1 = (np.clip(c[finite], 0, w).astype(np.int64) for c in corners[:2])
+    y0, y1 = (np.clip(c[finite], 0, h).astype(np.int64) for c in corners[2:])
+    sx, sy = x1 - x0, y1 - y0
+    empty = (sx <= 0) | (sy <= 0)
+    level = np.floor(np.log2(np.maximum(np.minimum(sx, sy), 1))).astype(np.int64)
+    size = 2**level
+    ok = ~empty & (level < levels) & (np.maximum(sx, sy) <= 2 * size)
+    best = np.full(len(x0), np.inf, dtype=np.float32)
+    best[empty] = -np.inf
+    for k in np.unique(level[ok]):
+        sel = np.flatnonzero(ok & (level == k))
+        t, s = table[k], 2**k
+        a, b, c, d = y0[sel], y1[sel] - s, x0[sel], x1[sel] - s
+        best[sel] = np.maximum(np.maximum(t[a, c], t[a, d]), np.maximum(t[b, c], t[b, d]))
+    out[finite] = best
+    return out
 
 
 def surface_depth(
@@ -427,11 +451,12 @@ def region_elongation(view: ViewRaster) -> np.ndarray:
     cells (``l1 >= l2``: the variances of their image coordinates along the principal axes, each cell counted
     as a unit square), that is ``(l1 / l2)^(1/4)``: 1 for a disc, ``sqrt(a)`` for an ellipse ``a`` times longer
     than wide, whatever its size. The mask's own cells, not the visible crop under them: holes of a NeRF cloud
-    do not make a round crop read long. NaN for labels without cells.
+    do not make a round crop read long. NaN for the background (label 0) and for labels without cells.
     """
-    labels = view.labels.astype(np.int64)
+    cells = np.flatnonzero(view.labels > 0)
+    labels = view.labels[cells].astype(np.int64)
     span = int(labels.max(initial=0)) + 1
-    rows, cols = (axis.astype(np.float64) for axis in np.divmod(np.arange(len(labels)), view.grid.width))
+    rows, cols = (axis.astype(np.float64) for axis in np.divmod(cells, view.grid.width))
     count = np.bincount(labels, minlength=span).astype(np.float64)
     has = count > 0
     n = np.maximum(count, 1.0)

@@ -51,12 +51,13 @@ def project(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """
     c2w = camera.camera_to_world
     rot = (c2w[:3, :3] @ np.diag([1.0, -1.0, -1.0])).astype(np.float32)
-    cam = (points - c2w[:3, 3].astype(np.float32)) @ rot
-    depth = cam[:, 2]
+    # coordinates as rows: the same products as ``(points - origin) @ rot``, on contiguous arrays
+    cam = rot.T @ (np.ascontiguousarray(points.T) - c2w[:3, 3].astype(np.float32)[:, None])
+    depth = cam[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.where(depth > 0, 1.0 / depth, np.nan).astype(np.float32)
-        x = cam[:, 0] * inv
-        y = cam[:, 1] * inv
+        x = cam[0] * inv
+        y = cam[1] * inv
     if camera.is_distorted:
         x, y = distort(x, y, camera.distortion.astype(np.float32))
     uv = np.empty((len(points), 2), dtype=np.float32)
@@ -93,6 +94,10 @@ def splat(
     y = uv[:, 1] / grid.cell
     col = np.floor(x).astype(np.int64)
     row = np.floor(y).astype(np.int64)
+    # offsets from the cell centres, exact in float64 (x, y are float32 and col, row their floors)
+    off_x = col + 0.5 - x
+    off_y = row + 0.5 - y
+    base = row * grid.width + col
     radius = np.minimum(radius_cells, max_radius_cells).astype(np.float32)
     reach = np.ceil(radius).astype(np.int64)
     points_out, cells_out, dist_out = [], [], []
@@ -100,15 +105,18 @@ def splat(
         idx = np.flatnonzero(reach == r)
         offsets = np.arange(-r, r + 1)
         dx, dy = (a.ravel() for a in np.meshgrid(offsets, offsets))
-        c = col[idx, None] + dx[None, :]
-        w = row[idx, None] + dy[None, :]
-        dist2 = (c + 0.5 - x[idx, None]) ** 2 + (w + 0.5 - y[idx, None]) ** 2
+        dist2 = (off_x[idx, None] + dx[None, :]) ** 2 + (off_y[idx, None] + dy[None, :]) ** 2
         near = dist2 <= radius[idx, None] ** 2
         near |= (dx == 0) & (dy == 0)
-        near &= (c >= 0) & (c < grid.width) & (w >= 0) & (w < grid.height)
-        points_out.append(np.broadcast_to(idx[:, None], c.shape)[near])
-        cells_out.append((w * grid.width + c)[near])
-        dist_out.append(np.sqrt(dist2[near]))
+        edge = np.flatnonzero((col[idx] < r) | (col[idx] + r >= grid.width) | (row[idx] < r) | (row[idx] + r >= grid.height))
+        if len(edge):
+            c = col[idx[edge], None] + dx[None, :]
+            w = row[idx[edge], None] + dy[None, :]
+            near[edge] &= (c >= 0) & (c < grid.width) & (w >= 0) & (w < grid.height)
+        i, k = np.nonzero(near)
+        points_out.append(idx[i])
+        cells_out.append(base[idx[i]] + (dy * grid.width + dx)[k])
+        dist_out.append(np.sqrt(dist2[i, k]))
     if not points_out:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
     return np.concatenate(points_out), np.concatenate(cells_out), np.concatenate(dist_out).astype(np.float32)
@@ -119,3 +127,10 @@ def depth_buffer(grid: Grid, cells: np.ndarray, depth: np.ndarray) -> np.ndarray
     zbuf = np.full(grid.size, np.inf, dtype=np.float32)
     np.minimum.at(zbuf, cells, depth.astype(np.float32))
     return zbuf
+
+
+def cell_order(cells: np.ndarray) -> np.ndarray:
+    """``np.argsort(cells, kind="stable")`` for flat cell indices in ``[0, 2**32)``, in two 16-bit radix passes."""
+    low = np.argsort((cells & 0xFFFF).astype(np.uint16), kind="stable")
+    high = np.argsort((cells[low] >> 16).astype(np.uint16), kind="stable")
+    return low[high]
