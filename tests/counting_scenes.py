@@ -9,6 +9,10 @@ from typing import Callable
 import numpy as np
 from PIL import Image
 
+from cropnerf_ns.counting import CountingConfig
+from cropnerf_ns.counting.evidence import Blocks, Clouds
+from cropnerf_ns.counting.partition import local_spacing, point_spacing
+from cropnerf_ns.counting.pipeline import BLOCK_SPACINGS
 from cropnerf_ns.data.cameras import Camera
 
 
@@ -121,3 +125,15 @@ def sphere_scene(root: Path, centers, radii, width: int, height: int, rng: np.ra
     write_ply(root / "crop.ply", crop)
     write_ply(root / "env.ply", crop)
     return root
+
+
+def counting_clouds(crop: np.ndarray, env: np.ndarray, groups: np.ndarray, config: CountingConfig,
+                    block_spacings: float = BLOCK_SPACINGS) -> Clouds:
+    """:class:`Clouds` of ``crop`` grouped by ``groups`` beside ``env``, as ``count_instances`` builds them
+    (environment blocks of ``block_spacings`` crop spacings)."""
+    cs, es = point_spacing(crop), point_spacing(env)
+    blocks, order = Blocks.sort(env, block_spacings * cs)
+    env = env[order].astype(np.float32)
+    cap = config.footprint_cap
+    return Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
+                  cs, es, local_spacing(crop, cs, cap), local_spacing(env, es, cap), blocks)

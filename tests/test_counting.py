@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from counting_scenes import render_mask, ring_cameras, sphere_points, wall_points
+from counting_scenes import counting_clouds, render_mask, ring_cameras, sphere_points, wall_points
 from cropnerf_ns.counting import VARIANTS, CountingConfig, CountingError, count_instances
 from cropnerf_ns.counting.evidence import (
-    Blocks, Clouds, Evidence, ViewCells, rasterise_view, region_diameters, subcluster_areas,
+    Evidence, ViewCells, rasterise_view, region_diameters, subcluster_areas,
 )
 from cropnerf_ns.counting.merge import (
     greedy_additive_contraction,
@@ -78,19 +78,9 @@ def test_two_touching_spheres_with_sometimes_merged_masks_count_two():
             assert np.bincount(res.labels[truth == t] + 1).max() >= 0.8 * np.sum(truth == t)
 
 
-def _clouds(crop, env, groups, cfg):
-    """:class:`Clouds` of ``crop`` grouped by ``groups`` beside ``env``, as ``count_instances`` builds them."""
-    cs, es = point_spacing(crop), point_spacing(env)
-    blocks, order = Blocks.sort(env, 16 * cs)
-    env = env[order].astype(np.float32)
-    cap = cfg.footprint_cap
-    return Clouds(crop.astype(np.float32), groups, int(groups.max()) + 1, env,
-                  cs, es, local_spacing(crop, cs, cap), local_spacing(env, es, cap), blocks)
-
-
 def _evidence(crop, env, cams, masks, groups=None, cfg=CountingConfig()):
     groups = np.zeros(len(crop), dtype=np.int64) if groups is None else groups
-    clouds = _clouds(crop, env, groups, cfg)
+    clouds = counting_clouds(crop, env, groups, cfg)
     rows = []
     for cam, mask in zip(cams, masks):
         view = rasterise_view(cam, mask, clouds, cfg)
@@ -106,7 +96,7 @@ def test_one_raster_per_view_serves_every_partition():
     centers, radii = [(0, 0, 0), (2 * RADIUS, 0, 0)], [RADIUS, RADIUS]
     crop, env, cams, masks = _scene(centers, radii, n_views=6, walls=[((0, -0.25, 0), 0.2, 0.12)])
     cfg = CountingConfig()
-    clouds = _clouds(crop, env, np.zeros(len(crop), np.int64), cfg)
+    clouds = counting_clouds(crop, env, np.zeros(len(crop), np.int64), cfg)
     rng = np.random.default_rng(3)
     partitions = [np.zeros(len(crop), np.int64), (crop[:, 0] > RADIUS).astype(np.int64), rng.integers(0, 7, len(crop))]
     seen_views = 0

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from counting_scenes import render_mask, ring_cameras, sphere_points, wall_points
+from counting_scenes import counting_clouds, render_mask, ring_cameras, sphere_points, wall_points
 from cropnerf_ns.counting import CountingConfig
 from cropnerf_ns.counting import evidence
-from cropnerf_ns.counting.evidence import Blocks, Clouds, _square_max, rasterise_view
-from cropnerf_ns.counting.partition import local_spacing, point_spacing
+from cropnerf_ns.counting.evidence import _square_max, rasterise_view
 from cropnerf_ns.counting.raster import Grid, cell_order, splat
 
 
@@ -80,15 +79,6 @@ def test_splat_matches_its_definition_at_the_borders_too():
     np.testing.assert_array_equal(got[2][order_got], want[2][order_want])
 
 
-def _clouds(crop, env, side):
-    cs, es = point_spacing(crop), point_spacing(env)
-    blocks, order = Blocks.sort(env, side)
-    env = env[order].astype(np.float32)
-    groups = np.zeros(len(crop), np.int64)
-    return Clouds(crop.astype(np.float32), groups, 1, env, cs, es, local_spacing(crop, cs, 3.0),
-                  local_spacing(env, es, 3.0), blocks)
-
-
 def test_culling_the_environment_changes_no_visibility(monkeypatch):
     """Blocks behind every crop they could cover are not projected, and every view's raster is what the whole
     environment cloud gives (one block holding everything culls nothing)."""
@@ -108,9 +98,9 @@ def test_culling_the_environment_changes_no_visibility(monkeypatch):
         return project(camera, points)
 
     monkeypatch.setattr(evidence, "project", counting)
-    spacing = point_spacing(crop)
-    culled = [_clouds(crop, env, side * spacing) for side in (2, 16)]
-    whole = _clouds(crop, env, 1e3)
+    groups = np.zeros(len(crop), np.int64)
+    culled = [counting_clouds(crop, env, groups, config, block_spacings) for block_spacings in (2, 16)]
+    whole = counting_clouds(crop, env, groups, config, 1e6)
     for cam in cams:
         mask = render_mask(cam, centers, radii, walls)[0]
         ref = rasterise_view(cam, mask, whole, config)

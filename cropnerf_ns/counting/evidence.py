@@ -222,9 +222,10 @@ def _environment_depth(
     keep = (zb + blocks.radius > 0) & (zb - blocks.radius < max_depth)
     straddle = keep & (zb - blocks.radius <= 1e-3 * max_depth)
     test = np.flatnonzero(keep & ~straddle)
-    pixel_radius = 1.5 * blocks.radius[test] * focal / (zb[test] - blocks.radius[test])
+    nearest_depth = zb[test] - blocks.radius[test]
+    pixel_radius = 1.5 * blocks.radius[test] * focal / nearest_depth
     behind = _square_max(bound, uvb[test] / grid.cell, pixel_radius / grid.cell)
-    keep[test] = (zb[test] - blocks.radius[test]) * (1.0 - DEPTH_MARGIN) < behind
+    keep[test] = nearest_depth * (1.0 - DEPTH_MARGIN) < behind
     idx = blocks.points_of(np.flatnonzero(keep | straddle))
     uv, depth = project(camera, np.take(clouds.env, idx, axis=0))
     inside = np.flatnonzero(in_image(camera, uv, depth) & (depth < max_depth))
